@@ -1,0 +1,1 @@
+"""Data layer: on-disk place-dataset format, sources (synthetic, NCLT, Oxford), batching."""

@@ -1,0 +1,536 @@
+"""The on-disk place-dataset format: every source (synthetic, NCLT, Oxford, your own rig) becomes this.
+
+Layout of a dataset root::
+
+    <root>/dataset.json               {"name", "format_version", "sessions": [...], "regions": {...}, ...}
+    <root>/<session>/calibration.json {"cameras": [{"name", "K", "width", "height", "T_body_cam"}],
+                                       "T_body_lidar"}
+    <root>/<session>/frames.csv       frame_id, timestamp_us, x, y, z, qw, qx, qy, qz, region,
+                                      image_<camera name>..., scan  (paths relative to the session dir)
+    <root>/<session>/images/<camera>/<frame_id>.png|.jpg
+    <root>/<session>/scans/<frame_id>.npy   float32 (N, 4) x, y, z, intensity in the body frame
+    <root>/<session>/COMPLETE         written last: a session without it is incomplete
+
+Poses are ``T_map_body`` (metres, unit quaternion qw, qx, qy, qz). ``region`` is one of ``train``,
+``val``, ``test`` or ``buffer``. Every file is written to a temporary name and renamed, and
+``COMPLETE`` is written after everything else, so an interrupted write never reads as complete;
+frame files already present can be skipped by a resumed conversion.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bevpr.geometry.transforms import is_orthonormal, quat_to_matrix, yaw_of_quat
+
+FORMAT_VERSION = 1
+REGIONS = ("train", "val", "test", "buffer")
+FRAME_COLUMNS = ("frame_id", "timestamp_us", "x", "y", "z", "qw", "qx", "qy", "qz", "region")
+COMPLETE_MARKER = "COMPLETE"
+QUAT_NORM_TOL = 1e-3
+
+
+class PlaceDatasetError(ValueError):
+    """Invalid place-dataset content; the message names the file and the field."""
+
+
+# --------------------------------------------------------------------------------------------- atomic io
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same directory and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def encode_image(image: np.ndarray, ext: str) -> bytes:
+    """RGB uint8 (H, W, 3) -> encoded PNG/JPEG bytes."""
+    ok, buf = cv2.imencode(ext, cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise PlaceDatasetError(f"could not encode image as {ext}")
+    return buf.tobytes()
+
+
+def write_image(path: str | os.PathLike, image: np.ndarray) -> None:
+    """Atomically write an RGB uint8 (H, W, 3) image; format from the suffix (.png, .jpg)."""
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise PlaceDatasetError(f"{path}: expected an RGB uint8 (H, W, 3) image, got {image.dtype} {image.shape}")
+    atomic_write_bytes(path, encode_image(image, Path(path).suffix.lower()))
+
+
+def write_scan(path: str | os.PathLike, points: np.ndarray) -> None:
+    """Atomically write a scan, float32 (N, 4) x, y, z, intensity in the body frame, as .npy."""
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 4:
+        raise PlaceDatasetError(f"{path}: a scan must be (N, 4) x, y, z, intensity, got shape {points.shape}")
+    import io
+
+    buf = io.BytesIO()
+    np.save(buf, points.astype(np.float32, copy=False), allow_pickle=False)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def read_image(path: str | os.PathLike, expected_wh: tuple[int, int] | None = None, camera: str = "") -> np.ndarray:
+    """Read an image as RGB uint8 (H, W, 3); check its size against the calibration when given."""
+    path = Path(path)
+    if not path.is_file():
+        raise PlaceDatasetError(f"{path}: image file is missing" + (f" (camera '{camera}')" if camera else ""))
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise PlaceDatasetError(f"{path}: cannot decode image")
+    if expected_wh is not None and (img.shape[1], img.shape[0]) != tuple(expected_wh):
+        raise PlaceDatasetError(
+            f"{path}: image is {img.shape[1]}x{img.shape[0]} (width x height) but the calibration of camera "
+            f"'{camera}' says width={expected_wh[0]}, height={expected_wh[1]}"
+        )
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_scan(path: str | os.PathLike) -> np.ndarray:
+    """Read a scan -> float32 (N, 4) x, y, z, intensity in the body frame."""
+    path = Path(path)
+    if not path.is_file():
+        raise PlaceDatasetError(f"{path}: scan file is missing")
+    try:
+        pts = np.load(path, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 - any decoding failure is a data error
+        raise PlaceDatasetError(f"{path}: cannot read scan ({e})") from e
+    if pts.ndim != 2 or pts.shape[1] != 4:
+        raise PlaceDatasetError(f"{path}: scan must be (N, 4) x, y, z, intensity, got shape {pts.shape}")
+    return pts.astype(np.float32, copy=False)
+
+
+# --------------------------------------------------------------------------------------------- calibration
+@dataclass(frozen=True)
+class CameraCalibration:
+    """One pinhole camera: K (3, 3) for the stored images, their size, and ``T_body_cam`` (4, 4)."""
+
+    name: str
+    K: np.ndarray
+    width: int
+    height: int
+    T_body_cam: np.ndarray
+
+    def to_json(self) -> dict:
+        return {
+            "name": self.name,
+            "K": np.asarray(self.K, dtype=float).tolist(),
+            "width": int(self.width),
+            "height": int(self.height),
+            "T_body_cam": np.asarray(self.T_body_cam, dtype=float).tolist(),
+        }
+
+
+@dataclass(frozen=True)
+class RigCalibration:
+    """A session's rig: cameras in a fixed order, and ``T_body_lidar`` (provenance; never re-applied)."""
+
+    cameras: tuple[CameraCalibration, ...]
+    T_body_lidar: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    def camera(self, name: str) -> CameraCalibration:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise PlaceDatasetError(f"unknown camera name '{name}'; the rig has {self.camera_names}")
+
+    def intrinsics(self) -> np.ndarray:
+        """(V, 3, 3) float32."""
+        return np.stack([c.K for c in self.cameras]).astype(np.float32)
+
+    def extrinsics(self) -> np.ndarray:
+        """(V, 4, 4) float32 ``T_body_cam``."""
+        return np.stack([c.T_body_cam for c in self.cameras]).astype(np.float32)
+
+    def to_json(self) -> dict:
+        return {
+            "cameras": [c.to_json() for c in self.cameras],
+            "T_body_lidar": np.asarray(self.T_body_lidar, dtype=float).tolist(),
+        }
+
+
+def _matrix(value, shape: tuple[int, int], where: str) -> np.ndarray:
+    try:
+        m = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise PlaceDatasetError(f"{where}: expected a {shape[0]}x{shape[1]} matrix of numbers") from e
+    if m.shape != shape:
+        raise PlaceDatasetError(f"{where}: expected shape {shape}, got {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise PlaceDatasetError(f"{where}: contains non-finite values")
+    return m
+
+
+def _check_rigid(T: np.ndarray, where: str) -> None:
+    if not is_orthonormal(T[:3, :3]):
+        raise PlaceDatasetError(f"{where}: rotation part is not orthonormal (R^T R != I or det != 1)")
+    if not np.allclose(T[3], [0, 0, 0, 1]):
+        raise PlaceDatasetError(f"{where}: last row must be [0, 0, 0, 1]")
+
+
+def calibration_from_json(data: dict, source: str = "calibration") -> RigCalibration:
+    """Parse and validate a calibration dict (see module docstring); errors name ``source`` and the field."""
+    if not isinstance(data, dict) or "cameras" not in data:
+        raise PlaceDatasetError(f"{source}: missing field 'cameras'")
+    cams = []
+    seen = set()
+    for i, c in enumerate(data["cameras"]):
+        for key in ("name", "K", "width", "height", "T_body_cam"):
+            if key not in c:
+                raise PlaceDatasetError(f"{source}: cameras[{i}] is missing field '{key}'")
+        name = str(c["name"])
+        if name in seen:
+            raise PlaceDatasetError(f"{source}: duplicate camera name '{name}'")
+        seen.add(name)
+        K = _matrix(c["K"], (3, 3), f"{source}: cameras[{i}] ('{name}').K")
+        if K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise PlaceDatasetError(f"{source}: cameras[{i}] ('{name}').K must have positive focal lengths")
+        T = _matrix(c["T_body_cam"], (4, 4), f"{source}: cameras[{i}] ('{name}').T_body_cam")
+        _check_rigid(T, f"{source}: cameras[{i}] ('{name}').T_body_cam")
+        w, h = int(c["width"]), int(c["height"])
+        if w <= 0 or h <= 0:
+            raise PlaceDatasetError(f"{source}: cameras[{i}] ('{name}') width/height must be positive")
+        cams.append(CameraCalibration(name, K, w, h, T))
+    T_lidar = _matrix(data.get("T_body_lidar", np.eye(4).tolist()), (4, 4), f"{source}: T_body_lidar")
+    _check_rigid(T_lidar, f"{source}: T_body_lidar")
+    return RigCalibration(tuple(cams), T_lidar)
+
+
+# --------------------------------------------------------------------------------------------- sessions
+@dataclass(frozen=True)
+class FrameRecord:
+    """One row of a session's frames table. Paths are relative to the session directory."""
+
+    frame_id: int
+    timestamp_us: int
+    position: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]
+    region: str
+    images: dict[str, str]
+    scan: str | None = None
+    extras: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class Session:
+    """A read, validated session. Arrays are aligned with ``frames``.
+
+    Attributes:
+        positions: (N, 3) float64 map positions, metres. ``xy`` is its first two columns.
+        quaternions: (N, 4) unit quaternions of ``T_map_body``.
+        yaw: (N,) heading, radians CCW from map +x.
+        regions: (N,) str.
+    """
+
+    name: str
+    root: Path
+    calibration: RigCalibration
+    frames: list[FrameRecord]
+    positions: np.ndarray
+    quaternions: np.ndarray
+    yaw: np.ndarray
+    regions: np.ndarray
+    timestamps_us: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    @property
+    def xy(self) -> np.ndarray:
+        return self.positions[:, :2]
+
+    def image_path(self, i: int, camera: str) -> Path:
+        return self.root / self.frames[i].images[camera]
+
+    def scan_path(self, i: int) -> Path | None:
+        s = self.frames[i].scan
+        return None if s is None else self.root / s
+
+    def load_images(self, i: int) -> list[np.ndarray]:
+        """RGB uint8 images of frame ``i`` in the rig's camera order, sizes checked against calibration."""
+        return [
+            read_image(self.image_path(i, c.name), (c.width, c.height), c.name) for c in self.calibration.cameras
+        ]
+
+    def load_scan(self, i: int) -> np.ndarray:
+        p = self.scan_path(i)
+        if p is None:
+            raise PlaceDatasetError(f"{self.root / 'frames.csv'}: frame {self.frames[i].frame_id} has no scan")
+        return read_scan(p)
+
+    def T_map_body(self, i: int) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = quat_to_matrix(self.quaternions[i])
+        T[:3, 3] = self.positions[i]
+        return T
+
+
+class SessionWriter:
+    """Writes one session. Frame files may be written in any order (and skipped if already present on
+    a resumed conversion); :meth:`finalize` writes the calibration, the frames table and, last, the
+    ``COMPLETE`` marker.
+    """
+
+    def __init__(self, root: str | os.PathLike, name: str, calibration: RigCalibration, image_ext: str = ".png"):
+        self.dir = Path(root) / name
+        self.name = name
+        self.calibration = calibration
+        self.image_ext = image_ext
+        self.records: list[FrameRecord] = []
+        self.dir.mkdir(parents=True, exist_ok=True)
+        marker = self.dir / COMPLETE_MARKER
+        if marker.exists():  # rewriting a session: it is incomplete until finalized again
+            marker.unlink()
+
+    def image_relpath(self, camera: str, frame_id: int) -> str:
+        return f"images/{camera}/{frame_id:06d}{self.image_ext}"
+
+    def scan_relpath(self, frame_id: int) -> str:
+        return f"scans/{frame_id:06d}.npy"
+
+    def has_frame(self, frame_id: int, with_scan: bool) -> bool:
+        """True when every file of this frame is already on disk (resumed conversion)."""
+        ok = all((self.dir / self.image_relpath(c, frame_id)).is_file() for c in self.calibration.camera_names)
+        return ok and (not with_scan or (self.dir / self.scan_relpath(frame_id)).is_file())
+
+    def add_frame(
+        self,
+        frame_id: int,
+        timestamp_us: int,
+        position: Sequence[float],
+        quaternion: Sequence[float],
+        region: str,
+        images: dict[str, np.ndarray] | None = None,
+        scan: np.ndarray | None = None,
+        has_scan: bool | None = None,
+        extras: dict[str, object] | None = None,
+    ) -> FrameRecord:
+        """Record a frame, writing its images (camera name -> RGB uint8) and scan when given.
+
+        With ``images=None`` the files are expected to exist already (resumed conversion).
+        """
+        if region not in REGIONS:
+            raise PlaceDatasetError(f"frame {frame_id}: region must be one of {REGIONS}, got '{region}'")
+        names = self.calibration.camera_names
+        if images is not None:
+            unknown = set(images) - set(names)
+            if unknown:
+                raise PlaceDatasetError(f"frame {frame_id}: unknown camera name(s) {sorted(unknown)}; rig has {names}")
+            for cam, img in images.items():
+                c = self.calibration.camera(cam)
+                if img.shape[:2] != (c.height, c.width):
+                    raise PlaceDatasetError(
+                        f"frame {frame_id} camera '{cam}': image is {img.shape[1]}x{img.shape[0]}, calibration says "
+                        f"{c.width}x{c.height}"
+                    )
+                write_image(self.dir / self.image_relpath(cam, frame_id), img)
+        if scan is not None:
+            write_scan(self.dir / self.scan_relpath(frame_id), scan)
+        with_scan = scan is not None if has_scan is None else has_scan
+        rec = FrameRecord(
+            frame_id=int(frame_id),
+            timestamp_us=int(timestamp_us),
+            position=tuple(float(v) for v in position),
+            quaternion=tuple(float(v) for v in quaternion),
+            region=region,
+            images={c: self.image_relpath(c, frame_id) for c in names},
+            scan=self.scan_relpath(frame_id) if with_scan else None,
+            extras={k: str(v) for k, v in (extras or {}).items()},
+        )
+        self.records.append(rec)
+        return rec
+
+    def finalize(self) -> Path:
+        """Write calibration.json and frames.csv, then the COMPLETE marker. Returns the session dir."""
+        if not self.records:
+            raise PlaceDatasetError(f"{self.dir}: refusing to write an empty session")
+        atomic_write_text(self.dir / "calibration.json", json.dumps(self.calibration.to_json(), indent=1))
+        atomic_write_text(self.dir / "frames.csv", frames_to_csv(self.records, self.calibration.camera_names))
+        atomic_write_text(self.dir / COMPLETE_MARKER, "ok\n")
+        return self.dir
+
+
+def frames_to_csv(records: Iterable[FrameRecord], camera_names: Sequence[str]) -> str:
+    records = sorted(records, key=lambda r: r.frame_id)
+    extra_keys = sorted({k for r in records for k in r.extras})
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(FRAME_COLUMNS) + [f"image_{c}" for c in camera_names] + ["scan"] + extra_keys)
+    for r in records:
+        w.writerow(
+            [r.frame_id, r.timestamp_us, *(repr(v) for v in r.position), *(repr(v) for v in r.quaternion), r.region]
+            + [r.images[c] for c in camera_names]
+            + [r.scan or ""]
+            + [r.extras.get(k, "") for k in extra_keys]
+        )
+    return buf.getvalue()
+
+
+def read_calibration(path: str | os.PathLike) -> RigCalibration:
+    path = Path(path)
+    if not path.is_file():
+        raise PlaceDatasetError(f"{path}: calibration file is missing")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise PlaceDatasetError(f"{path}: not valid JSON ({e})") from e
+    return calibration_from_json(data, str(path))
+
+
+def read_session(session_dir: str | os.PathLike, check_files: bool = True) -> Session:
+    """Read and validate one session directory.
+
+    Checks: the COMPLETE marker; calibration (shapes, finite, orthonormal rotations); a non-empty frames
+    table whose columns name only known cameras; finite poses with unit quaternions; regions; and, with
+    ``check_files``, that every referenced image and scan exists. Image sizes are checked on load.
+    """
+    d = Path(session_dir)
+    if not d.is_dir():
+        raise PlaceDatasetError(f"{d}: session directory does not exist")
+    if not (d / COMPLETE_MARKER).is_file():
+        raise PlaceDatasetError(f"{d}: session is incomplete (no {COMPLETE_MARKER} marker; was its writing interrupted?)")
+    calib = read_calibration(d / "calibration.json")
+    table = d / "frames.csv"
+    if not table.is_file():
+        raise PlaceDatasetError(f"{table}: frames table is missing")
+    with open(table, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        rows = list(reader)
+    if header is None:
+        raise PlaceDatasetError(f"{table}: empty file (no header)")
+    missing = [c for c in FRAME_COLUMNS if c not in header]
+    if missing:
+        raise PlaceDatasetError(f"{table}: missing column(s) {missing}")
+    image_cols = [h for h in header if h.startswith("image_")]
+    table_cams = [h[len("image_"):] for h in image_cols]
+    for cam in table_cams:
+        if cam not in calib.camera_names:
+            raise PlaceDatasetError(
+                f"{table}: column 'image_{cam}' names unknown camera '{cam}'; calibration.json has {calib.camera_names}"
+            )
+    for cam in calib.camera_names:
+        if cam not in table_cams:
+            raise PlaceDatasetError(f"{table}: no column 'image_{cam}' for calibrated camera '{cam}'")
+    if not rows:
+        raise PlaceDatasetError(f"{table}: session is empty (no frames)")
+    col = {h: i for i, h in enumerate(header)}
+    known = set(FRAME_COLUMNS) | set(image_cols) | {"scan"}
+    extra_cols = [h for h in header if h not in known]
+    frames = []
+    pose = np.empty((len(rows), 7))
+    for n, row in enumerate(rows):
+        line = n + 2
+        if len(row) != len(header):
+            raise PlaceDatasetError(f"{table}: line {line} has {len(row)} fields, header has {len(header)}")
+        try:
+            fid = int(row[col["frame_id"]])
+            ts = int(row[col["timestamp_us"]])
+            vals = [float(row[col[k]]) for k in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+        except ValueError as e:
+            raise PlaceDatasetError(f"{table}: line {line}: {e}") from e
+        if not np.all(np.isfinite(vals)):
+            bad = [k for k, v in zip(("x", "y", "z", "qw", "qx", "qy", "qz"), vals) if not np.isfinite(v)]
+            raise PlaceDatasetError(f"{table}: line {line} (frame {fid}): non-finite pose field(s) {bad}")
+        qn = float(np.linalg.norm(vals[3:]))
+        if abs(qn - 1.0) > QUAT_NORM_TOL:
+            raise PlaceDatasetError(
+                f"{table}: line {line} (frame {fid}): pose quaternion has norm {qn:.6f}; the rotation is not "
+                "orthonormal (a unit quaternion qw, qx, qy, qz is required)"
+            )
+        region = row[col["region"]]
+        if region not in REGIONS:
+            raise PlaceDatasetError(f"{table}: line {line} (frame {fid}): region '{region}' not in {REGIONS}")
+        pose[n] = vals
+        scan = row[col["scan"]] if "scan" in col else ""
+        frames.append(
+            FrameRecord(
+                frame_id=fid,
+                timestamp_us=ts,
+                position=tuple(vals[:3]),
+                quaternion=tuple(vals[3:]),
+                region=region,
+                images={cam: row[col["image_" + cam]] for cam in calib.camera_names},
+                scan=scan or None,
+                extras={k: row[col[k]] for k in extra_cols},
+            )
+        )
+    if check_files:
+        for fr in frames:
+            for cam, rel in fr.images.items():
+                if not (d / rel).is_file():
+                    raise PlaceDatasetError(f"{d / rel}: image file is missing (frame {fr.frame_id}, camera '{cam}')")
+            if fr.scan is not None and not (d / fr.scan).is_file():
+                raise PlaceDatasetError(f"{d / fr.scan}: scan file is missing (frame {fr.frame_id})")
+    quats = pose[:, 3:] / np.linalg.norm(pose[:, 3:], axis=1, keepdims=True)
+    return Session(
+        name=d.name,
+        root=d,
+        calibration=calib,
+        frames=frames,
+        positions=pose[:, :3].copy(),
+        quaternions=quats,
+        yaw=yaw_of_quat(quats),
+        regions=np.array([f.region for f in frames]),
+        timestamps_us=np.array([f.timestamp_us for f in frames], dtype=np.int64),
+    )
+
+
+# --------------------------------------------------------------------------------------------- dataset
+def write_dataset_manifest(root: str | os.PathLike, name: str, sessions: Sequence[str], **meta) -> Path:
+    """Atomically write ``dataset.json`` naming the sessions and any metadata (regions, source config)."""
+    path = Path(root) / "dataset.json"
+    atomic_write_text(
+        path, json.dumps({"name": name, "format_version": FORMAT_VERSION, "sessions": list(sessions), **meta}, indent=1)
+    )
+    return path
+
+
+def read_dataset_manifest(root: str | os.PathLike) -> dict:
+    path = Path(root) / "dataset.json"
+    if not path.is_file():
+        raise PlaceDatasetError(f"{path}: dataset manifest is missing (is '{root}' a prepared place dataset?)")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise PlaceDatasetError(f"{path}: not valid JSON ({e})") from e
+    for key in ("name", "sessions"):
+        if key not in data:
+            raise PlaceDatasetError(f"{path}: missing field '{key}'")
+    return data
+
+
+def read_dataset(root: str | os.PathLike, sessions: Sequence[str] | None = None, check_files: bool = True) -> dict[str, Session]:
+    """Read the named sessions (default: all in the manifest) -> {name: Session}."""
+    manifest = read_dataset_manifest(root)
+    names = list(sessions) if sessions is not None else list(manifest["sessions"])
+    for n in names:
+        if n not in manifest["sessions"]:
+            raise PlaceDatasetError(f"{Path(root) / 'dataset.json'}: unknown session '{n}'; has {manifest['sessions']}")
+    return {n: read_session(Path(root) / n, check_files=check_files) for n in names}

@@ -1,0 +1,1 @@
+"""Geometry leaf package: rigid transforms, camera projection, polar grids. Imports nothing from bevpr."""
