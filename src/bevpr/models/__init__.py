@@ -1,0 +1,1 @@
+"""Models: backbones, encoders (panorama, vanilla BEV, deformable BEV), LiDAR, fusion, aggregators, yaw."""

@@ -1,0 +1,94 @@
+"""Aggregators: a feature map or polar BEV -> an L2-normalized place descriptor.
+
+- :class:`GeMAggregator` / :class:`GeMHead`: generalized-mean pooling over cells or pixels.
+- :class:`DFTAggregator` / :class:`DFTHead`: 2D DFT magnitude of a polar BEV, centred low-frequency
+  crop. The magnitude is exactly invariant to circular shifts along sectors (a yaw of the rig by a
+  whole number of sectors), which is where the descriptor's rotation invariance comes from.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from bevpr.models.layers import PolarConv2d
+
+
+class GeMAggregator(nn.Module):
+    """Generalized mean over the spatial dims: (B, C, H, W) -> (B, C). ``p`` = 1 is average, large p max."""
+
+    def __init__(self, p: float = 3.0, eps: float = 1e-6, learn_p: bool = False):
+        super().__init__()
+        self.p = nn.Parameter(torch.tensor(float(p)), requires_grad=learn_p)
+        self.eps = eps
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.clamp(min=self.eps).pow(self.p).mean(dim=(-2, -1)).pow(1.0 / self.p)
+
+
+class GeMHead(nn.Module):
+    """GeM pooling + L2 normalization: (B, C, H, W) -> (B, C). Works on a polar BEV (pooled over cells,
+    so rotation invariant too) or an image feature map (panorama)."""
+
+    def __init__(self, in_channels: int, p: float = 3.0, learn_p: bool = False):
+        super().__init__()
+        self.in_channels = in_channels
+        self.out_dim = in_channels
+        self.pool = GeMAggregator(p=p, learn_p=learn_p)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[1] != self.in_channels:
+            raise ValueError(f"GeMHead expects {self.in_channels} channels, got input of shape {tuple(x.shape)}")
+        return F.normalize(self.pool(x), dim=1)
+
+
+def dft_magnitude(x: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """|FFT2| over the last two dims with the zero frequency moved to index (n // 2), (B, C, R, S) real.
+
+    sqrt(re^2 + im^2 + eps) instead of abs() keeps the gradient finite where the spectrum vanishes.
+    """
+    spec = torch.fft.fft2(x, norm="ortho")
+    mag = torch.sqrt(spec.real.square() + spec.imag.square() + eps)
+    return torch.fft.fftshift(mag, dim=(-2, -1))
+
+
+class DFTAggregator(nn.Module):
+    """Polar BEV (B, C, R, S) -> (B, C * crop * crop): DFT magnitude, fftshift, centred crop, L2-normalized.
+
+    The crop keeps frequencies [n//2 - crop//2, n//2 + crop//2) of each axis (the lowest ones).
+    """
+
+    def __init__(self, crop: int = 16, normalize: bool = True):
+        super().__init__()
+        self.crop = crop
+        self.normalize = normalize
+
+    def forward(self, polar: torch.Tensor) -> torch.Tensor:
+        R, S = polar.shape[-2:]
+        if R < self.crop or S < self.crop:
+            raise ValueError(f"DFTAggregator(crop={self.crop}) needs a polar BEV of at least {self.crop}x{self.crop}, got {R}x{S}")
+        mag = dft_magnitude(polar)
+        r0, s0 = R // 2 - self.crop // 2, S // 2 - self.crop // 2
+        desc = mag[..., r0 : r0 + self.crop, s0 : s0 + self.crop].flatten(1)
+        return F.normalize(desc, dim=1) if self.normalize else desc
+
+
+class DFTHead(nn.Module):
+    """Channel reduction (3x3 conv, circular along sectors) then :class:`DFTAggregator`.
+
+    (B, in_channels, R, S) -> (B, reduced_channels * crop * crop). The reduction is a single linear conv
+    (as in the paper), so it commutes with sector shifts and the descriptor stays exactly invariant.
+    """
+
+    def __init__(self, in_channels: int, reduced_channels: int = 1, crop: int = 16, kernel_size: int = 3):
+        super().__init__()
+        self.in_channels = in_channels
+        self.reduce = PolarConv2d(in_channels, reduced_channels, kernel_size)
+        self.dft = DFTAggregator(crop=crop)
+        self.out_dim = reduced_channels * crop * crop
+
+    def forward(self, polar: torch.Tensor) -> torch.Tensor:
+        if polar.shape[1] != self.in_channels:
+            raise ValueError(f"DFTHead expects {self.in_channels} channels, got polar BEV of shape {tuple(polar.shape)}")
+        return self.dft(self.reduce(polar))

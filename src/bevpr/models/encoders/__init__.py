@@ -1,0 +1,1 @@
+"""Encoders: image features -> Cartesian BEV (vanilla, deformable) or panorama feature map."""

@@ -1,0 +1,86 @@
+"""PlaceModel: images (+ LiDAR) of a place -> descriptor (and polar BEV for the yaw head).
+
+Flow (DESIGN.md): backbone over every view -> encoder -> Cartesian BEV (B, C, X, Y) ->
+``cartesian_to_polar`` -> polar BEV (B, C, R, S) -> [middle fusion with a LiDAR polar BEV] ->
+aggregator -> descriptor. The panorama encoder instead returns an image feature map for GeM, and late
+fusion concatenates descriptors. A plain ``nn.Module``: no Lightning needed for inference.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from bevpr.data import keys
+from bevpr.geometry.polar import cartesian_to_polar
+from bevpr.models.yaw import YawHead
+
+
+class PlaceModel(nn.Module):
+    """Composes backbone, encoder, optional fusion, aggregator and optional yaw head.
+
+    ``forward(batch)`` returns a dict with ``descriptor`` (B, D), L2-normalized; for BEV encoders
+    ``polar_bev`` (B, C, R, S), the (fused) polar BEV before the aggregator's channel reduction, which the
+    yaw head correlates; ``branch_descriptors`` {name: (B, D_b)} when the fusion has branches.
+    """
+
+    def __init__(
+        self,
+        backbone: nn.Module,
+        encoder: nn.Module,
+        aggregator: nn.Module,
+        fusion: nn.Module | None = None,
+        yaw_head: YawHead | None = None,
+        num_rings: int = 40,
+        num_sectors: int = 120,
+    ):
+        super().__init__()
+        self.backbone = backbone
+        self.encoder = encoder
+        self.aggregator = aggregator
+        self.fusion = fusion
+        self.yaw_head = yaw_head
+        self.num_rings = num_rings
+        self.num_sectors = num_sectors
+
+    @property
+    def is_bev(self) -> bool:
+        return getattr(self.encoder, "input", "images") == "images"
+
+    @property
+    def needs_lidar(self) -> bool:
+        return self.fusion is not None
+
+    def image_features(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, V, 3, H, W) -> (B, V, C, h, w): the backbone over all views at once."""
+        B, V = images.shape[:2]
+        feats = self.backbone(images.flatten(0, 1))
+        return feats.unflatten(0, (B, V))
+
+    def bev(self, batch: dict) -> torch.Tensor:
+        """Cartesian BEV (B, C, X, Y) of a batch (BEV encoders only)."""
+        return self.encoder(self.image_features(batch[keys.IMAGES]), batch)
+
+    def polar(self, batch: dict) -> torch.Tensor:
+        """Visual polar BEV (B, C, R, S) before fusion."""
+        return cartesian_to_polar(self.bev(batch), self.num_rings, self.num_sectors)
+
+    def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+        out: dict = {}
+        if not self.is_bev:
+            fmap = self.encoder(self.backbone(batch[keys.PANORAMA]), batch)
+            desc = self.aggregator(fmap)
+            if self.fusion is not None:  # late fusion: descriptor concatenation
+                desc, branches = self.fusion(desc, batch)
+                out["branch_descriptors"] = branches
+            out["descriptor"] = desc
+            return out
+        polar = self.polar(batch)
+        if self.fusion is not None:
+            polar = self.fusion(polar, batch)
+            branch_fn = getattr(self.fusion, "branch_descriptors", None)
+            if branch_fn is not None:
+                out["branch_descriptors"] = branch_fn(polar, self.aggregator)
+        out["polar_bev"] = polar
+        out["descriptor"] = self.aggregator(polar)
+        return out

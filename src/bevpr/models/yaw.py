@@ -1,0 +1,83 @@
+"""Relative yaw between two polar BEVs by phase correlation along sectors (DESIGN.md).
+
+Sign convention: entry k of :func:`phase_correlation` scores query[..., s] = reference[..., s + k],
+i.e. the query rig yawed by +k * 2 pi / S relative to the reference. (The paper's Eq. 10 omits the
+conjugate and its Eq. 12 does not normalize the cross-power spectrum; both are fixed here.)
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def phase_correlation(query: torch.Tensor, reference: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """Phase correlation of polar BEVs (B, C, R, S) -> (B, S) real scores, peak 1 for an exact shift.
+
+    The cross-power spectrum conj(Q) * Ref along sectors is summed over channels and rings, divided by
+    its magnitude, and inverse-transformed.
+    """
+    if query.shape != reference.shape:
+        raise ValueError(f"phase_correlation: shapes differ, {tuple(query.shape)} vs {tuple(reference.shape)}")
+    q = torch.fft.fft(query.float(), dim=-1)
+    r = torch.fft.fft(reference.float(), dim=-1)
+    cross = (torch.conj(q) * r).sum(dim=(1, 2))  # (B, S)
+    cross = cross / (cross.abs() + eps)
+    return torch.fft.ifft(cross, dim=-1).real
+
+
+def _signed_bins(k: torch.Tensor, num_sectors: int) -> torch.Tensor:
+    """Bin indices in [0, S) -> signed shifts in (-S/2, S/2]."""
+    return torch.where(k > num_sectors / 2, k - num_sectors, k)
+
+
+def estimate_yaw(query: torch.Tensor, reference: torch.Tensor, refine: bool = True) -> torch.Tensor:
+    """Yaw of the query rig relative to the reference (B,) radians in (-pi, pi].
+
+    Argmax of :func:`phase_correlation`, optionally refined to sub-bin precision by a parabola through
+    the peak and its two circular neighbours.
+    """
+    corr = phase_correlation(query, reference)
+    S = corr.shape[-1]
+    k = corr.argmax(dim=-1)
+    shift = k.to(corr.dtype)
+    if refine:
+        idx = torch.arange(corr.shape[0], device=corr.device)
+        c0 = corr[idx, k]
+        cm = corr[idx, (k - 1) % S]
+        cp = corr[idx, (k + 1) % S]
+        denom = cm - 2 * c0 + cp
+        delta = torch.where(denom.abs() > 1e-9, 0.5 * (cm - cp) / denom, torch.zeros_like(denom))
+        shift = shift + delta.clamp(-0.5, 0.5)
+    shift = torch.remainder(shift, S)
+    shift = torch.where(shift > S / 2, shift - S, shift)
+    return shift * (2 * math.pi / S)
+
+
+def yaw_bins(relative_yaw: torch.Tensor, num_sectors: int) -> torch.Tensor:
+    """Ground-truth bin (B,) long in [0, S) nearest to a relative yaw (radians) of query vs reference."""
+    return torch.remainder(torch.round(relative_yaw * num_sectors / (2 * math.pi)), num_sectors).long()
+
+
+class YawHead(nn.Module):
+    """Training head: logits = W * phase_correlation (softmax gives p(yaw)); W a learnable temperature.
+
+    A scalar bias would cancel in the softmax, so there is none. The loss is KL(one-hot || p), i.e.
+    cross-entropy against the ground-truth bin (:meth:`loss`).
+    """
+
+    def __init__(self, init_temperature: float = 10.0):
+        super().__init__()
+        self.temperature = nn.Parameter(torch.tensor(float(init_temperature)))
+
+    def forward(self, query_polar: torch.Tensor, reference_polar: torch.Tensor) -> torch.Tensor:
+        """(B, C, R, S) x 2 -> logits (B, S)."""
+        return self.temperature * phase_correlation(query_polar, reference_polar)
+
+    def loss(self, query_polar: torch.Tensor, reference_polar: torch.Tensor, relative_yaw: torch.Tensor) -> torch.Tensor:
+        """Mean cross-entropy over pairs; ``relative_yaw`` (B,) radians = yaw(query) - yaw(reference)."""
+        logits = self(query_polar, reference_polar)
+        return F.cross_entropy(logits, yaw_bins(relative_yaw, logits.shape[-1]).to(logits.device))
