@@ -1,0 +1,111 @@
+"""multi_scale_deformable_attention equals a slow reference loop (forward and gradient)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from bevpr.models.ops.deformable_attention import multi_scale_deformable_attention
+
+SHAPES = [(6, 4), (3, 2)]  # mmcv's test fixture sizes
+
+
+def _bilinear_reference(v: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Sample v (C, H, W) at a normalized location (x, y) in [0, 1]: px = x W - 0.5, zeros outside."""
+    C, H, W = v.shape
+    px = x * W - 0.5
+    py = y * H - 0.5
+    x0 = math.floor(px.item())
+    y0 = math.floor(py.item())
+    out = v.new_zeros(C)
+    for yi in (y0, y0 + 1):
+        for xi in (x0, x0 + 1):
+            if 0 <= xi < W and 0 <= yi < H:
+                wx = 1.0 - (px - xi).abs()
+                wy = 1.0 - (py - yi).abs()
+                out = out + wx * wy * v[:, yi, xi]
+    return out
+
+
+def _reference(value, shapes, loc, weights):
+    bs, _, heads, ch = value.shape
+    nq, points = loc.shape[1], loc.shape[4]
+    starts = [0]
+    for h, w in shapes:
+        starts.append(starts[-1] + h * w)
+    rows = []
+    for b in range(bs):
+        for q in range(nq):
+            per_head = []
+            for m in range(heads):
+                acc = value.new_zeros(ch)
+                for lv, (h, w) in enumerate(shapes):
+                    vmap = value[b, starts[lv] : starts[lv + 1], m].reshape(h, w, ch).permute(2, 0, 1)
+                    for p in range(points):
+                        s = _bilinear_reference(vmap, loc[b, q, m, lv, p, 0], loc[b, q, m, lv, p, 1])
+                        acc = acc + weights[b, q, m, lv, p] * s
+                per_head.append(acc)
+            rows.append(torch.cat(per_head))
+    return torch.stack(rows).view(bs, nq, heads * ch)
+
+
+def _inputs(seed: int = 0, bs=2, nq=3, heads=2, ch=3, points=2, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    keys = sum(h * w for h, w in SHAPES)
+    value = torch.randn(bs, keys, heads, ch, generator=g, dtype=dtype)
+    # some locations outside [0, 1] to exercise zero padding at the borders
+    loc = torch.rand(bs, nq, heads, len(SHAPES), points, 2, generator=g, dtype=dtype) * 1.4 - 0.2
+    weights = torch.rand(bs, nq, heads, len(SHAPES), points, generator=g, dtype=dtype)
+    weights = weights / weights.sum((-1, -2), keepdim=True)
+    return value, loc, weights
+
+
+def test_forward_equals_reference_loop():
+    value, loc, weights = _inputs()
+    shapes = torch.tensor(SHAPES, dtype=torch.long)
+    fast = multi_scale_deformable_attention(value, shapes, loc, weights)
+    slow = _reference(value, SHAPES, loc, weights)
+    assert fast.shape == (2, 3, 2 * 3)
+    torch.testing.assert_close(fast, slow, rtol=1e-10, atol=1e-10)
+
+
+def test_known_sample_pixel_centre_and_corner():
+    # a single 2x2 map: location of pixel (1, 0)'s centre is x = 1.5 / 2, y = 0.5 / 2
+    value = torch.arange(4.0, dtype=torch.float64).view(1, 4, 1, 1)
+    loc = torch.tensor([0.75, 0.25], dtype=torch.float64).view(1, 1, 1, 1, 1, 2)
+    w = torch.ones(1, 1, 1, 1, 1, dtype=torch.float64)
+    out = multi_scale_deformable_attention(value, [(2, 2)], loc, w)
+    assert out.item() == pytest.approx(1.0)
+    # the top-left corner (0, 0) lies a quarter into the top-left pixel's support: 1/4 of its value
+    loc0 = torch.zeros(1, 1, 1, 1, 1, 2, dtype=torch.float64)
+    value1 = torch.ones(1, 4, 1, 1, dtype=torch.float64)
+    assert multi_scale_deformable_attention(value1, [(2, 2)], loc0, w).item() == pytest.approx(0.25)
+
+
+def test_gradients_equal_reference_loop():
+    value, loc, weights = _inputs(seed=1, bs=1, nq=2)
+    tensors_fast = [t.clone().requires_grad_(True) for t in (value, loc, weights)]
+    tensors_slow = [t.clone().requires_grad_(True) for t in (value, loc, weights)]
+    g = torch.Generator().manual_seed(2)
+    upstream = torch.randn(1, 2, 6, generator=g, dtype=torch.float64)
+    (multi_scale_deformable_attention(tensors_fast[0], SHAPES, *tensors_fast[1:]) * upstream).sum().backward()
+    (_reference(tensors_slow[0], SHAPES, *tensors_slow[1:]) * upstream).sum().backward()
+    for a, b in zip(tensors_fast, tensors_slow):
+        torch.testing.assert_close(a.grad, b.grad, rtol=1e-9, atol=1e-9)
+
+
+def test_gradcheck():
+    value, loc, weights = _inputs(seed=3, bs=1, nq=2, heads=2, ch=2, points=1)
+    loc = loc.clamp(0.05, 0.95)
+    args = [t.clone().requires_grad_(True) for t in (value, loc, weights)]
+    assert torch.autograd.gradcheck(
+        lambda v, l, w: multi_scale_deformable_attention(v, SHAPES, l, w), args, eps=1e-6, atol=1e-5
+    )
+
+
+def test_shape_mismatch_is_refused():
+    value, loc, weights = _inputs()
+    with pytest.raises(ValueError, match="keys"):
+        multi_scale_deformable_attention(value[:, :-1], SHAPES, loc, weights)
