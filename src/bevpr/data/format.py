@@ -272,9 +272,7 @@ class Session:
 
     def load_images(self, i: int) -> list[np.ndarray]:
         """RGB uint8 images of frame ``i`` in the rig's camera order, sizes checked against calibration."""
-        return [
-            read_image(self.image_path(i, c.name), (c.width, c.height), c.name) for c in self.calibration.cameras
-        ]
+        return [read_image(self.image_path(i, c.name), (c.width, c.height), c.name) for c in self.calibration.cameras]
 
     def load_scan(self, i: int) -> np.ndarray:
         p = self.scan_path(i)
@@ -414,7 +412,9 @@ def read_session(session_dir: str | os.PathLike, check_files: bool = True) -> Se
     if not d.is_dir():
         raise PlaceDatasetError(f"{d}: session directory does not exist")
     if not (d / COMPLETE_MARKER).is_file():
-        raise PlaceDatasetError(f"{d}: session is incomplete (no {COMPLETE_MARKER} marker; was its writing interrupted?)")
+        raise PlaceDatasetError(
+            f"{d}: session is incomplete (no {COMPLETE_MARKER} marker; was its writing interrupted?)"
+        )
     calib = read_calibration(d / "calibration.json")
     table = d / "frames.csv"
     if not table.is_file():
@@ -429,7 +429,7 @@ def read_session(session_dir: str | os.PathLike, check_files: bool = True) -> Se
     if missing:
         raise PlaceDatasetError(f"{table}: missing column(s) {missing}")
     image_cols = [h for h in header if h.startswith("image_")]
-    table_cams = [h[len("image_"):] for h in image_cols]
+    table_cams = [h[len("image_") :] for h in image_cols]
     for cam in table_cams:
         if cam not in calib.camera_names:
             raise PlaceDatasetError(
@@ -526,7 +526,9 @@ def read_dataset_manifest(root: str | os.PathLike) -> dict:
     return data
 
 
-def read_dataset(root: str | os.PathLike, sessions: Sequence[str] | None = None, check_files: bool = True) -> dict[str, Session]:
+def read_dataset(
+    root: str | os.PathLike, sessions: Sequence[str] | None = None, check_files: bool = True
+) -> dict[str, Session]:
     """Read the named sessions (default: all in the manifest) -> {name: Session}."""
     manifest = read_dataset_manifest(root)
     names = list(sessions) if sessions is not None else list(manifest["sessions"])

@@ -67,7 +67,9 @@ class DFTAggregator(nn.Module):
     def forward(self, polar: torch.Tensor) -> torch.Tensor:
         R, S = polar.shape[-2:]
         if R < self.crop or S < self.crop:
-            raise ValueError(f"DFTAggregator(crop={self.crop}) needs a polar BEV of at least {self.crop}x{self.crop}, got {R}x{S}")
+            raise ValueError(
+                f"DFTAggregator(crop={self.crop}) needs a polar BEV of at least {self.crop}x{self.crop}, got {R}x{S}"
+            )
         mag = dft_magnitude(polar)
         r0, s0 = R // 2 - self.crop // 2, S // 2 - self.crop // 2
         desc = mag[..., r0 : r0 + self.crop, s0 : s0 + self.crop].flatten(1)
@@ -90,5 +92,7 @@ class DFTHead(nn.Module):
 
     def forward(self, polar: torch.Tensor) -> torch.Tensor:
         if polar.shape[1] != self.in_channels:
-            raise ValueError(f"DFTHead expects {self.in_channels} channels, got polar BEV of shape {tuple(polar.shape)}")
+            raise ValueError(
+                f"DFTHead expects {self.in_channels} channels, got polar BEV of shape {tuple(polar.shape)}"
+            )
         return self.dft(self.reduce(polar))

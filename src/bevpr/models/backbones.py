@@ -106,7 +106,9 @@ class ImageBackbone(nn.Module):
         c_last = channels[out_stage - 1]
         if fuse_previous:
             c_prev = channels[out_stage - 2]
-            self.fuse = nn.Sequential(_conv_bn_relu(c_last + c_prev, out_channels), _conv_bn_relu(out_channels, out_channels))
+            self.fuse = nn.Sequential(
+                _conv_bn_relu(c_last + c_prev, out_channels), _conv_bn_relu(out_channels, out_channels)
+            )
             self.stride = STAGE_STRIDES[out_stage - 2]
         else:
             self.fuse = None
@@ -130,7 +132,12 @@ class ImageBackbone(nn.Module):
             stem = nn.Sequential(model.conv1, model.bn1, model.relu, model.maxpool, model.layer1)
             return [stem, model.layer2, model.layer3, model.layer4], RESNET_CHANNELS[name]
         f = model.features
-        return [nn.Sequential(*f[:3]), f[3], nn.Sequential(f[4], f[5]), nn.Sequential(f[6], f[7])], EFFICIENTNET_CHANNELS
+        return [
+            nn.Sequential(*f[:3]),
+            f[3],
+            nn.Sequential(f[4], f[5]),
+            nn.Sequential(f[6], f[7]),
+        ], EFFICIENTNET_CHANNELS
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         feats = []

@@ -35,9 +35,13 @@ def build_place_model(cfg: DictConfig) -> PlaceModel:
     if fusion is not None:
         mode = getattr(fusion, "mode", None)
         if mode == "middle" and not is_bev:
-            raise ConfigError("fusion=lidar fuses polar BEVs and needs encoder=vanilla|deformable, not encoder=panorama")
+            raise ConfigError(
+                "fusion=lidar fuses polar BEVs and needs encoder=vanilla|deformable, not encoder=panorama"
+            )
         if mode == "late" and is_bev:
-            raise ConfigError("fusion=late concatenates descriptors of the panorama baseline and needs encoder=panorama")
+            raise ConfigError(
+                "fusion=late concatenates descriptors of the panorama baseline and needs encoder=panorama"
+            )
     model_cfg = cfg.get("model", {})
     yaw_head = YawHead(float(model_cfg.get("yaw_temperature", 10.0))) if is_bev else None
     return PlaceModel(

@@ -77,7 +77,9 @@ class YawHead(nn.Module):
         """(B, C, R, S) x 2 -> logits (B, S)."""
         return self.temperature * phase_correlation(query_polar, reference_polar)
 
-    def loss(self, query_polar: torch.Tensor, reference_polar: torch.Tensor, relative_yaw: torch.Tensor) -> torch.Tensor:
+    def loss(
+        self, query_polar: torch.Tensor, reference_polar: torch.Tensor, relative_yaw: torch.Tensor
+    ) -> torch.Tensor:
         """Mean cross-entropy over pairs; ``relative_yaw`` (B,) radians = yaw(query) - yaw(reference)."""
         logits = self(query_polar, reference_polar)
         return F.cross_entropy(logits, yaw_bins(relative_yaw, logits.shape[-1]).to(logits.device))

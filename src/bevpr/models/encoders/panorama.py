@@ -19,7 +19,9 @@ class PanoramaEncoder(nn.Module):
         super().__init__()
         self.out_channels = out_channels
         self.panorama_size = tuple(panorama_size)  # (Hp, Wp) the data pipeline renders
-        self.proj = nn.Sequential(nn.Conv2d(in_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels), nn.ReLU())
+        self.proj = nn.Sequential(
+            nn.Conv2d(in_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels), nn.ReLU()
+        )
 
     def forward(self, features: torch.Tensor, batch: dict | None = None) -> torch.Tensor:
         return self.proj(features)
