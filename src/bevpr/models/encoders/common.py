@@ -1,0 +1,86 @@
+"""Helpers shared by the BEV encoders: grids of 3D points and per-view gathering of visible points.
+
+Grid conventions (DESIGN.md): Cartesian BEV (B, C, X, Y), row i grows with +x (forward), column j
+with +y (left), cell centres at -r + (i + 0.5) * 2r / X; heights (body frame, metres) are the
+centres of ``num_heights`` equal slices of ``z_range``. A BEV cell (i, j) is query / pillar index
+q = i * Y + j; a voxel (h, i, j) is index h * X * Y + q.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+
+from bevpr.data import keys
+from bevpr.geometry.camera import project_points
+from bevpr.geometry.polar import cartesian_cell_centres
+
+
+def height_centres(z_range: Sequence[float], num_heights: int) -> torch.Tensor:
+    """(num_heights,) float64 centres of equal slices of [z_min, z_max] (metres, body frame)."""
+    z0, z1 = float(z_range[0]), float(z_range[1])
+    if not z1 > z0 or num_heights < 1:
+        raise ValueError(f"z_range must be increasing and num_heights >= 1, got {z_range}, {num_heights}")
+    return z0 + (torch.arange(num_heights, dtype=torch.float64) + 0.5) * (z1 - z0) / num_heights
+
+
+def pillar_points(grid_size: int, bev_range: float, z_range: Sequence[float], num_heights: int) -> torch.Tensor:
+    """3D points (X * Y, num_heights, 3) float64, body frame: pillar q = i * Y + j, height h.
+
+    Used as voxel centres (vanilla encoder) and as the height anchors of the BEV queries
+    (deformable encoder); X = Y = ``grid_size`` cells over [-bev_range, bev_range].
+    """
+    xs = cartesian_cell_centres(grid_size, bev_range)
+    zs = height_centres(z_range, num_heights)
+    gx, gy, gz = torch.meshgrid(xs, xs, zs, indexing="ij")  # (X, Y, Nz)
+    return torch.stack([gx, gy, gz], dim=-1).reshape(grid_size * grid_size, num_heights, 3)
+
+
+def check_bev_inputs(features: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> tuple[int, int]:
+    """Validate (B, V, C, h, w) features against the batch; return the image size (H, W)."""
+    if features.dim() != 5:
+        raise ValueError(f"BEV encoders take features (B, V, C, h, w), got shape {tuple(features.shape)}")
+    B, V = features.shape[:2]
+    for key, tail in ((keys.INTRINSICS, (3, 3)), (keys.T_BODY_CAM, (4, 4))):
+        if key not in batch:
+            raise KeyError(f"BEV encoders need batch[{key!r}]")
+        if tuple(batch[key].shape) != (B, V, *tail):
+            raise ValueError(f"batch[{key!r}] has shape {tuple(batch[key].shape)}, expected {(B, V, *tail)}")
+    H, W = batch[keys.IMAGES].shape[-2:]
+    return int(H), int(W)
+
+
+def project_to_views(
+    points: torch.Tensor, batch: Mapping[str, torch.Tensor], image_hw: tuple[int, int], dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project (N, 3) body points into every view; mask by ``image_valid``.
+
+    Returns uv (B, V, N, 2) pixels of the images as given, and valid (B, V, N) bool: in front of the
+    camera (depth > eps), inside the image and the view present.
+    """
+    K = batch[keys.INTRINSICS].to(dtype)
+    T = batch[keys.T_BODY_CAM].to(dtype)
+    uv, _, valid = project_points(points.to(dtype), K, T, image_hw)
+    image_valid = batch.get(keys.IMAGE_VALID)
+    if image_valid is not None:
+        valid = valid & image_valid.to(torch.bool)[:, :, None]
+    return uv, valid
+
+
+def rebatch_visible(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per row, the indices of its True entries, padded to the longest row (BEVFormer rebatching).
+
+    Vectorized (one stable sort, no Python loop): row r's true indices come first, in ascending
+    order; padding repeats other indices and is flagged in ``keep``.
+
+    Args:
+        mask: (R, N) bool.
+    Returns:
+        index (R, L) long into N and keep (R, L) bool, L = max(1, max row count).
+    """
+    counts = mask.sum(-1)
+    length = max(int(counts.max().item()) if mask.numel() else 0, 1)
+    order = torch.sort((~mask).to(torch.uint8), dim=-1, stable=True).indices[:, :length]
+    keep = torch.arange(length, device=mask.device)[None, :] < counts[:, None]
+    return order, keep

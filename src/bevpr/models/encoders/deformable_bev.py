@@ -1,0 +1,285 @@
+"""Deformable BEV encoder (paper Sec. IV-C, Eqs. 3-4): BEVFormer-style spatial cross-attention.
+
+One learned query per BEV cell (plus a learned positional embedding). Each query owns ``num_anchors``
+3D anchors along its pillar (heights over ``z_range``), projected into every view with the
+intrinsics of the images as given. Per head and anchor, ``num_points`` sampling offsets (feature-map
+pixels) and attention logits are predicted from the query; the softmax is taken per head jointly over
+anchors x points, over the anchors that view can see (an anchor behind the camera or outside the
+image, or in a missing view, contributes nothing from that view). Each view processes only the
+queries it sees (per-sample, vectorized gathering, padded to the longest view); a query's sum over
+views is divided by the number of views that see at least one of its anchors (minimum 1). Then
+output projection, residual + LayerNorm, FFN + LayerNorm; optional deformable self-attention over
+the BEV first. No 3D volume is ever formed: memory grows with visible queries x samples.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import torch
+import torch.nn as nn
+
+from bevpr.geometry.camera import pixels_to_unit
+from bevpr.models.encoders.common import check_bev_inputs, pillar_points, project_to_views, rebatch_visible
+from bevpr.models.ops.deformable_attention import multi_scale_deformable_attention
+
+
+def _direction_bias(heads: int, groups: int, points: int) -> torch.Tensor:
+    """Deformable-DETR offset init: per-head unit directions (max |component| = 1) x (point index + 1)."""
+    theta = torch.arange(heads, dtype=torch.float64) * (2.0 * math.pi / heads)
+    d = torch.stack([theta.cos(), theta.sin()], -1)
+    d = d / d.abs().max(-1, keepdim=True).values
+    scale = torch.arange(1, points + 1, dtype=torch.float64)
+    bias = d[:, None, None, :] * scale[None, None, :, None]  # (heads, 1, points, 2)
+    return bias.expand(heads, groups, points, 2).reshape(-1).float()
+
+
+class _Views:
+    """Per-forward geometry shared by all layers: which queries each view sees and where."""
+
+    def __init__(self, ref, anchor_valid, index, keep, flat_index, count, feat_hw):
+        self.ref = ref  # (BV, L, N_h, 2) unit coordinates of the anchors' projections
+        self.anchor_valid = anchor_valid  # (BV, L, N_h) bool (False on padding)
+        self.index = index  # (BV, L) query index in [0, Q)
+        self.keep = keep  # (BV, L) bool, False on padding
+        self.flat_index = flat_index  # (BV, L) index into B * Q
+        self.count = count  # (B, Q) views seeing >= 1 anchor, min 1
+        self.feat_hw = feat_hw  # (h, w)
+
+
+class SpatialCrossAttention(nn.Module):
+    """Deformable cross-attention from BEV queries to the image features of the views that see them."""
+
+    def __init__(self, channels: int, num_heads: int, num_anchors: int, num_points: int) -> None:
+        super().__init__()
+        if channels % num_heads:
+            raise ValueError(f"channels {channels} must be divisible by num_heads {num_heads}")
+        self.channels, self.heads, self.anchors, self.points = channels, num_heads, num_anchors, num_points
+        self.sampling_offsets = nn.Linear(channels, num_heads * num_anchors * num_points * 2)
+        self.attention_weights = nn.Linear(channels, num_heads * num_anchors * num_points)
+        self.output_proj = nn.Linear(channels, channels)
+        nn.init.zeros_(self.sampling_offsets.weight)
+        with torch.no_grad():
+            self.sampling_offsets.bias.copy_(_direction_bias(num_heads, num_anchors, num_points))
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        nn.init.xavier_uniform_(self.output_proj.weight)
+        nn.init.zeros_(self.output_proj.bias)
+
+    def locations_and_weights(self, q_sel: torch.Tensor, views: _Views) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sampling locations (BV, L, heads, N_h * P, 2) in [0, 1] and normalized weights (BV, L, heads, N_h * P)."""
+        R, L, _ = q_sel.shape
+        H, A, P = self.heads, self.anchors, self.points
+        h, w = views.feat_hw
+        offsets = self.sampling_offsets(q_sel).view(R, L, H, A, P, 2)
+        scale = offsets.new_tensor([1.0 / w, 1.0 / h])
+        loc = views.ref[:, :, None, :, None, :] + offsets * scale  # (R, L, H, A, P, 2)
+        logits = self.attention_weights(q_sel).view(R, L, H, A, P)
+        mask = views.anchor_valid[:, :, None, :, None].expand(R, L, 1, A, P)
+        logits = logits.masked_fill(~mask, torch.finfo(logits.dtype).min)
+        weights = logits.view(R, L, H, A * P).softmax(-1) * mask.reshape(R, L, 1, A * P).to(logits.dtype)
+        return loc.view(R, L, H, A * P, 2), weights
+
+    def forward(self, query_pos: torch.Tensor, value: torch.Tensor, views: _Views) -> torch.Tensor:
+        """query_pos (B, Q, C) queries + positions; value (BV, h*w, heads, C/heads) -> (B, Q, C)."""
+        B, Q, C = query_pos.shape
+        q_sel = query_pos.reshape(B * Q, C)[views.flat_index]  # (BV, L, C)
+        loc, weights = self.locations_and_weights(q_sel, views)
+        out = multi_scale_deformable_attention(
+            value, [views.feat_hw], loc.unsqueeze(3), weights.unsqueeze(3)
+        )  # (BV, L, C); exactly 0 on padding (all weights 0)
+        slots = out.new_zeros(B * Q, C).index_add_(0, views.flat_index.reshape(-1), out.reshape(-1, C))
+        slots = slots.view(B, Q, C) / views.count[..., None].to(out.dtype)
+        return self.output_proj(slots)
+
+
+class BEVSelfAttention(nn.Module):
+    """Deformable self-attention over the BEV grid (one level, ``num_points`` per head)."""
+
+    def __init__(self, channels: int, num_heads: int, num_points: int, grid_size: int) -> None:
+        super().__init__()
+        self.heads, self.points, self.grid_size = num_heads, num_points, grid_size
+        self.value_proj = nn.Linear(channels, channels)
+        self.sampling_offsets = nn.Linear(channels, num_heads * num_points * 2)
+        self.attention_weights = nn.Linear(channels, num_heads * num_points)
+        self.output_proj = nn.Linear(channels, channels)
+        nn.init.zeros_(self.sampling_offsets.weight)
+        with torch.no_grad():
+            self.sampling_offsets.bias.copy_(_direction_bias(num_heads, 1, num_points))
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        for lin in (self.value_proj, self.output_proj):
+            nn.init.xavier_uniform_(lin.weight)
+            nn.init.zeros_(lin.bias)
+        # reference (x, y) = (column, row) cell centres in [0, 1] for query q = i * Y + j
+        c = (torch.arange(grid_size, dtype=torch.float32) + 0.5) / grid_size
+        ii, jj = torch.meshgrid(c, c, indexing="ij")
+        self.register_buffer("ref", torch.stack([jj, ii], -1).view(-1, 2), persistent=False)
+
+    def forward(self, query: torch.Tensor, query_pos: torch.Tensor) -> torch.Tensor:
+        B, Q, C = query.shape
+        H, P, S = self.heads, self.points, self.grid_size
+        value = self.value_proj(query).view(B, Q, H, C // H)
+        offsets = self.sampling_offsets(query_pos).view(B, Q, H, 1, P, 2) / S
+        loc = self.ref[None, :, None, None, None, :] + offsets
+        weights = self.attention_weights(query_pos).view(B, Q, H, P).softmax(-1).view(B, Q, H, 1, P)
+        return self.output_proj(multi_scale_deformable_attention(value, [(S, S)], loc, weights))
+
+
+class DeformableBEVLayer(nn.Module):
+    """[self-attention + norm] -> spatial cross-attention + residual + norm -> FFN + residual + norm."""
+
+    def __init__(self, channels, num_heads, num_anchors, num_points, ffn_channels, grid_size,
+                 self_attention, self_attention_points, dropout) -> None:  # fmt: skip
+        super().__init__()
+        self.self_attn = (
+            BEVSelfAttention(channels, num_heads, self_attention_points, grid_size) if self_attention else None
+        )
+        self.norm_sa = nn.LayerNorm(channels) if self_attention else None
+        self.cross_attn = SpatialCrossAttention(channels, num_heads, num_anchors, num_points)
+        self.norm_ca = nn.LayerNorm(channels)
+        self.ffn = nn.Sequential(
+            nn.Linear(channels, ffn_channels), nn.ReLU(inplace=True), nn.Dropout(dropout),
+            nn.Linear(ffn_channels, channels),
+        )  # fmt: skip
+        self.norm_ffn = nn.LayerNorm(channels)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, query, pos, value, views: _Views):
+        if self.self_attn is not None:
+            query = self.norm_sa(query + self.dropout(self.self_attn(query, query + pos)))
+        query = self.norm_ca(query + self.dropout(self.cross_attn(query + pos, value, views)))
+        return self.norm_ffn(query + self.dropout(self.ffn(query)))
+
+
+class DeformableBEVEncoder(nn.Module):
+    """Learned-query BEV encoder with deformable spatial cross-attention.
+
+    Args:
+        in_channels: channels of the image features (the backbone's ``out_channels``).
+        out_channels: query / BEV channels (the embedding width).
+        bev_range: half side r of the BEV square, metres.
+        z_range: (z_min, z_max) anchor heights in the body frame, metres.
+        grid_size: X = Y BEV cells (one query each).
+        num_anchors: height anchors N_h per query (centres of equal slices of ``z_range``).
+        num_heads: attention heads.
+        num_points: sampling points per head and anchor.
+        num_layers: encoder layers.
+        ffn_channels: hidden width of the FFN.
+        self_attention: add deformable self-attention over the BEV in every layer.
+        self_attention_points: sampling points per head of the self-attention.
+        dropout: dropout rate.
+
+    ``forward(features (B, V, C, h, w), batch) -> (B, out_channels, X, Y)``.
+    """
+
+    input = "images"
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        bev_range: float,
+        z_range: Sequence[float],
+        grid_size: int = 32,
+        num_anchors: int = 4,
+        num_heads: int = 4,
+        num_points: int = 2,
+        num_layers: int = 2,
+        ffn_channels: int | None = None,
+        self_attention: bool = True,
+        self_attention_points: int = 4,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.in_channels = int(in_channels)
+        self.out_channels = C = int(out_channels)
+        self.bev_range = float(bev_range)
+        self.z_range = (float(z_range[0]), float(z_range[1]))
+        self.grid_size = int(grid_size)
+        self.num_anchors = int(num_anchors)
+        self.num_heads = int(num_heads)
+        self.num_points = int(num_points)
+        Q = self.grid_size**2
+        self.register_buffer(
+            "anchors", pillar_points(self.grid_size, self.bev_range, self.z_range, self.num_anchors).float(),
+            persistent=False,
+        )  # (Q, N_h, 3), query q = i * Y + j; fixed, computed once  # fmt: skip
+        self.query = nn.Parameter(0.1 * torch.randn(Q, C))
+        self.pos = nn.Parameter(0.1 * torch.randn(Q, C))
+        self.value_proj = nn.Linear(self.in_channels, C)
+        nn.init.xavier_uniform_(self.value_proj.weight)
+        nn.init.zeros_(self.value_proj.bias)
+        ffn = int(ffn_channels) if ffn_channels else 2 * C
+        self.layers = nn.ModuleList(
+            DeformableBEVLayer(C, self.num_heads, self.num_anchors, self.num_points, ffn, self.grid_size,
+                               bool(self_attention), int(self_attention_points), float(dropout))
+            for _ in range(int(num_layers))
+        )  # fmt: skip
+
+    # -- geometry ---------------------------------------------------------------------------------
+    def reference_points(self, batch: Mapping[str, torch.Tensor], image_hw: tuple[int, int], dtype=torch.float32):
+        """Anchor projections: unit (x, y) (B, V, Q, N_h, 2) (mmcv convention) and validity (B, V, Q, N_h)."""
+        Q, A = self.anchors.shape[:2]
+        uv, valid = project_to_views(self.anchors.view(-1, 3), batch, image_hw, dtype)
+        B, V = valid.shape[:2]
+        return pixels_to_unit(uv, image_hw).view(B, V, Q, A, 2), valid.view(B, V, Q, A)
+
+    def _views(self, batch, image_hw, feat_hw, dtype) -> _Views:
+        ref, valid = self.reference_points(batch, image_hw, dtype)
+        B, V, Q, A = valid.shape
+        seen = valid.any(-1)  # (B, V, Q): the view sees >= 1 anchor of the query
+        count = seen.sum(1).clamp(min=1)  # (B, Q)
+        index, keep = rebatch_visible(seen.view(B * V, Q))  # per sample and view
+        ref_sel = torch.gather(ref.view(B * V, Q, A * 2), 1, index[..., None].expand(-1, -1, A * 2))
+        valid_sel = torch.gather(valid.view(B * V, Q, A), 1, index[..., None].expand(-1, -1, A)) & keep[..., None]
+        flat = index + (torch.arange(B * V, device=index.device) // V * Q)[:, None]
+        L = index.shape[1]
+        return _Views(ref_sel.view(B * V, L, A, 2), valid_sel, index, keep, flat, count, feat_hw)
+
+    def _value(self, features: torch.Tensor) -> torch.Tensor:
+        B, V, Cin, h, w = features.shape
+        v = self.value_proj(features.permute(0, 1, 3, 4, 2).reshape(B * V, h * w, Cin))
+        return v.view(B * V, h * w, self.num_heads, self.out_channels // self.num_heads)
+
+    # -- forward ----------------------------------------------------------------------------------
+    def forward(self, features: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """(B, V, C_in, h, w) features -> Cartesian BEV (B, out_channels, X, Y)."""
+        image_hw = check_bev_inputs(features, batch)
+        B = features.shape[0]
+        views = self._views(batch, image_hw, tuple(features.shape[-2:]), features.dtype)
+        value = self._value(features)
+        query = self.query.unsqueeze(0).expand(B, -1, -1)
+        pos = self.pos.unsqueeze(0)
+        for layer in self.layers:
+            query = layer(query, pos, value, views)
+        S = self.grid_size
+        return query.transpose(1, 2).reshape(B, self.out_channels, S, S)
+
+    @torch.no_grad()
+    def sample_anchor_features(self, features: torch.Tensor, batch: Mapping[str, torch.Tensor], layer: int = 0):
+        """Per-point samples of the first cross-attention (for tests and inspection, not used in training).
+
+        Uses the ``layer``-th cross-attention's offsets predicted from the initial queries.
+        Returns (B, V, Q, heads, N_h * P, C / heads) projected-value samples (0 where the view does not
+        see the query) and the anchor validity (B, V, Q, N_h).
+        """
+        image_hw = check_bev_inputs(features, batch)
+        B, V = features.shape[:2]
+        views = self._views(batch, image_hw, tuple(features.shape[-2:]), features.dtype)
+        value = self._value(features)
+        ca = self.layers[layer].cross_attn
+        Q, C = self.query.shape
+        q_sel = (self.query + self.pos)[views.index]  # (BV, L, C)
+        loc, _ = ca.locations_and_weights(q_sel, views)  # (BV, L, H, N, 2)
+        R, L, H, N, _ = loc.shape
+        # one query per sampling point with a unit weight: MSDA returns the sample itself
+        pts = loc.permute(0, 1, 3, 2, 4).reshape(R, L * N, H, 1, 1, 2)
+        ones = pts.new_ones(R, L * N, H, 1, 1)
+        s = multi_scale_deformable_attention(value, [views.feat_hw], pts, ones)  # (R, L*N, H*Ch)
+        s = s.view(R, L, N, H, C // H).transpose(2, 3) * views.keep[:, :, None, None, None]
+        dense = s.new_zeros(R, Q, H, N, C // H)
+        dense.scatter_add_(1, views.index[:, :, None, None, None].expand_as(s).contiguous(), s)
+        _, valid = self.reference_points(batch, image_hw, features.dtype)
+        return dense.view(B, V, Q, H, N, C // H), valid
