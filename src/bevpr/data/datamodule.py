@@ -1,0 +1,244 @@
+"""LightningDataModule over the place-dataset format (DESIGN.md "Splits").
+
+- train: train-region frames of ``data.train_sessions``; positives within ``positive_radius``
+  (KD-tree, once), batches of positive pairs (:class:`PositivePairBatchSampler`), augmentation on.
+- val: val-region frames of ``data.val.database`` (database) and ``data.val.queries`` (queries), for
+  checkpoint selection.
+- test: test-region frames of ``data.test.database`` / ``data.test.queries``; used only by ``test``.
+
+Evaluation loaders iterate over one :class:`Split` (database frames first, then queries); the
+recall callback sorts descriptors back by ``batch["index"]``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch.utils.data import DataLoader, DistributedSampler
+
+from bevpr.data.augment import CameraAugment
+from bevpr.data.format import PlaceDatasetError, read_dataset
+from bevpr.data.place_dataset import PlaceDataset, Split, eval_split, positives_within, train_split
+from bevpr.data.sampler import PositivePairBatchSampler
+
+log = logging.getLogger(__name__)
+
+
+def resolve_dataset_root(data: dict) -> Path:
+    """Dataset root for a data config: the synthetic world is generated on first use; any other
+    dataset must have been prepared (``python -m bevpr.prepare data=<name>``)."""
+    if data.get("name") == "synthetic":
+        from bevpr.data.synthetic import ensure_synthetic
+
+        return Path(ensure_synthetic(OmegaConf.create(data) if not isinstance(data, DictConfig) else data))
+    root = Path(str(data["root"]))
+    if not (root / "dataset.json").is_file():
+        raise PlaceDatasetError(
+            f"{root}: no prepared dataset here (dataset.json missing); run "
+            f"`python -m bevpr.prepare data={data.get('name', '<name>')}` first, or set data.root"
+        )
+    return root
+
+
+def _worker_init(_):
+    torch.set_num_threads(1)
+    try:
+        import cv2
+
+        cv2.setNumThreads(0)
+    except Exception:  # noqa: BLE001
+        pass
+
+
+class PlaceDataModule(L.LightningDataModule):
+    """Args:
+        data: the data config (dict): root, train_sessions, val/test {database, queries}, radii, max_points.
+        batch_size: training frames per batch (pairs of positives; even).
+        eval_batch_size: frames per evaluation batch.
+        num_workers: loader processes (0: in the main process).
+        input: "images" (BEV encoders) or "panorama" (the panorama encoder); set from the model.
+        load_scans: load LiDAR scans (fusion models); set from the model.
+        image_size: (H, W) to resize camera images to, None for the stored size.
+        panorama_size: (Hp, Wp) of the panorama (input="panorama").
+        panorama_elevation_deg: (min, max) degrees, or None (from the rig).
+        augment: {color_jitter: {brightness, contrast, saturation}, erase_p, random_yaw} (training only).
+        seed: sampler / augmentation seed.
+        root: dataset root override (default: from ``data``).
+    """
+
+    def __init__(
+        self,
+        data: dict,
+        batch_size: int = 16,
+        eval_batch_size: int = 32,
+        num_workers: int = 2,
+        input: str = "images",
+        load_scans: bool = False,
+        image_size: Sequence[int] | None = None,
+        panorama_size: Sequence[int] | None = (128, 512),
+        panorama_elevation_deg: Sequence[float] | None = None,
+        augment: dict | None = None,
+        seed: int = 0,
+        persistent_workers: bool = True,
+        pin_memory: bool = False,
+        prefetch_factor: int = 2,
+        separation: float | None = None,
+        root: str | None = None,
+    ):
+        super().__init__()
+        self.data = OmegaConf.to_container(data, resolve=True) if isinstance(data, DictConfig) else dict(data)
+        self.batch_size = int(batch_size)
+        self.eval_batch_size = int(eval_batch_size)
+        self.num_workers = int(num_workers)
+        if input not in ("images", "panorama"):
+            raise ValueError(f"datamodule.input must be 'images' or 'panorama', got '{input}'")
+        self.input = input
+        self.load_scans = bool(load_scans)
+        self.image_size = None if image_size is None else tuple(int(v) for v in image_size)
+        self.panorama_size = None if panorama_size is None else tuple(int(v) for v in panorama_size)
+        self.panorama_elevation_deg = panorama_elevation_deg
+        self.augment = dict(augment or {})
+        self.seed = int(seed)
+        self.persistent_workers = persistent_workers
+        self.pin_memory = pin_memory
+        self.prefetch_factor = prefetch_factor
+        self.separation = separation
+        self.root_override = root
+        self.positive_radius = float(self.data.get("positive_radius", 2.0))
+        self.negative_radius = float(self.data.get("negative_radius", 3.0))
+        self.revisit_radius = float(self.data.get("revisit_radius", 2.0))
+        self.sessions = None
+        self.train_set = self.val_set = self.test_set = None
+        self.train_positives = None
+
+    # ------------------------------------------------------------------ setup
+    def _read_sessions(self) -> dict:
+        if self.sessions is None:
+            root = Path(self.root_override) if self.root_override else resolve_dataset_root(self.data)
+            names = set(self.data.get("train_sessions", []))
+            for part in ("val", "test"):
+                spec = self.data.get(part) or {}
+                if spec.get("database"):
+                    names.add(spec["database"])
+                names.update(spec.get("queries", []) or [])
+            self.root = root
+            self.sessions = read_dataset(root, sorted(names))
+        return self.sessions
+
+    def _eval_split(self, part: str, region: str) -> Split:
+        spec = self.data.get(part) or {}
+        if not spec.get("database") or not spec.get("queries"):
+            raise PlaceDatasetError(f"data.{part} must name a database session and a list of query sessions")
+        s = self._read_sessions()
+        return eval_split(part, s[spec["database"]], [s[q] for q in spec["queries"]], region, self.revisit_radius)
+
+    def _dataset(self, split: Split, train: bool) -> PlaceDataset:
+        aug = None
+        if train and self.augment.get("enabled", True):
+            cj = self.augment.get("color_jitter", {}) or {}
+            aug = CameraAugment(
+                brightness=float(cj.get("brightness", 0.3)),
+                contrast=float(cj.get("contrast", 0.3)),
+                saturation=float(cj.get("saturation", 0.3)),
+                erase_p=float(self.augment.get("erase_p", 0.3)),
+            )
+        return PlaceDataset(
+            split,
+            image_hw=self.image_size,
+            want_images=self.input == "images",
+            panorama_hw=self.panorama_size if self.input == "panorama" else None,
+            panorama_elevation_deg=self.panorama_elevation_deg,
+            load_scans=self.load_scans,
+            max_points=int(self.data.get("max_points", 16384)),
+            camera_augment=aug,
+            random_yaw=bool(train and self.augment.get("enabled", True) and self.augment.get("random_yaw", True)),
+            seed=self.seed,
+        )
+
+    def setup(self, stage: str | None = None) -> None:
+        s = self._read_sessions()
+        if stage in (None, "fit") and self.train_set is None:
+            names = list(self.data.get("train_sessions", []))
+            if not names:
+                raise PlaceDatasetError("data.train_sessions is empty")
+            split = train_split([s[n] for n in names])
+            self.train_positives = positives_within(split.xy, self.positive_radius)
+            n_pos = sum(len(p) > 0 for p in self.train_positives)
+            if n_pos == 0:
+                raise PlaceDatasetError(
+                    f"train split: none of its {len(split)} frames has a positive within {self.positive_radius} m"
+                )
+            self.train_set = self._dataset(split, train=True)
+            log.info("train split: %d frames (%d with a positive) from %s", len(split), n_pos, names)
+        if stage in (None, "fit", "validate") and self.val_set is None:
+            self.val_set = self._dataset(self._eval_split("val", "val"), train=False)
+            log.info("val split: %d database + %d query frames", len(self.val_set.split.db_idx),
+                     len(self.val_set.split.query_idx))
+        if stage in (None, "test") and self.test_set is None:
+            self.test_set = self._dataset(self._eval_split("test", "test"), train=False)
+            log.info("test split: %d database + %d query frames", len(self.test_set.split.db_idx),
+                     len(self.test_set.split.query_idx))
+
+    # ------------------------------------------------------------------ loaders
+    def _dist(self) -> tuple[int, int]:
+        t = getattr(self, "trainer", None)
+        if t is not None and t.world_size > 1:
+            return t.global_rank, t.world_size
+        return 0, 1
+
+    def _loader_kwargs(self) -> dict:
+        kw = {"num_workers": self.num_workers, "pin_memory": self.pin_memory}
+        if self.num_workers > 0:
+            kw.update(persistent_workers=self.persistent_workers, prefetch_factor=self.prefetch_factor,
+                      worker_init_fn=_worker_init)
+        return kw
+
+    def train_batch_sampler(self) -> PositivePairBatchSampler:
+        rank, world = self._dist()
+        split = self.train_set.split
+        sep = self.negative_radius if self.separation is None else float(self.separation)
+        return PositivePairBatchSampler(
+            self.train_positives, split.session_id, self.batch_size, xy=split.xy, separation=sep,
+            seed=self.seed, rank=rank, world_size=world,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        self.train_sampler = self.train_batch_sampler()
+        return DataLoader(self.train_set, batch_sampler=self.train_sampler, **self._loader_kwargs())
+
+    def _eval_loader(self, ds: PlaceDataset) -> DataLoader:
+        rank, world = self._dist()
+        sampler = DistributedSampler(ds, num_replicas=world, rank=rank, shuffle=False) if world > 1 else None
+        kw = self._loader_kwargs()
+        kw["persistent_workers"] = False if self.num_workers > 0 else kw.get("persistent_workers", False)
+        if self.num_workers == 0:
+            kw.pop("persistent_workers", None)
+        return DataLoader(ds, batch_size=self.eval_batch_size, shuffle=False, sampler=sampler, **kw)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._eval_loader(self.val_set)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._eval_loader(self.test_set)
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        sampler = getattr(self, "train_sampler", None)
+        return {"sampler": sampler.state_dict()} if sampler is not None else {}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._sampler_state = state.get("sampler")
+
+
+def cpu_count() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+__all__ = ["PlaceDataModule", "resolve_dataset_root", "np"]

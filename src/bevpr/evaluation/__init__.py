@@ -1,0 +1,1 @@
+"""Retrieval evaluation: Recall@N (pure functions), FAISS index, yaw error, Lightning callbacks."""

@@ -1,0 +1,317 @@
+"""Lightning callbacks: Recall@N with FAISS at validation / test end, and the data-wait monitor.
+
+:class:`RecallCallback` collects the descriptors (and polar BEVs for the yaw error) that the
+module's ``validation_step`` / ``test_step`` return with their split indices, gathers them across
+DDP ranks (evaluation samplers pad and interleave: duplicates are dropped by index), searches the
+query descriptors among the database ones with an exact ``IndexFlatL2`` and logs (DESIGN.md keys):
+
+- ``<stage>/R@1|5|10|25`` and ``<stage>/R@1%`` at the revisit radius;
+- ``<stage>/R@1_at_<r>m``, ``<stage>/R@5_at_<r>m`` at each radius r (query set re-filtered at r);
+- ``<stage>/queries_evaluated``, ``<stage>/queries_excluded`` at the revisit radius;
+- ``<stage>/yaw_err_p25|p50|p75`` (degrees; queries whose top-1 is correct), ``<stage>/yaw_err_all_p50``,
+  when the model outputs polar BEVs;
+- a TensorBoard image grid: queries beside their top-1 retrieval, green border when correct.
+
+At test it also writes ``test_queries.csv`` (one row per query) into the run folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from lightning.pytorch.callbacks import Callback
+
+from bevpr.evaluation.index import FlatL2Index
+from bevpr.evaluation.recall import one_percent_n, recall_from_retrieval
+from bevpr.evaluation.yaw_error import estimate_pair_yaws, yaw_error_summary, yaw_errors_deg
+
+log = logging.getLogger(__name__)
+
+
+def _radius_key(r: float) -> str:
+    return f"{r:g}"
+
+
+class RecallCallback(Callback):
+    """Args:
+        n_values: N of Recall@N at the revisit radius.
+        radii: radii (metres) for R@1 / R@5 at each radius.
+        revisit_radius: metres; None takes the datamodule's ``revisit_radius``.
+        csv_top_k: retrieved database places listed per query in the test CSV.
+        grid_queries: queries shown in the TensorBoard image grid (0: none).
+        yaw_error: estimate yaw of the top-1 pairs by phase correlation when polar BEVs are output.
+        max_polar_mb: keep polar BEVs (float16, CPU) only up to this size; beyond, skip the yaw error.
+        output_dir: where the test CSV goes (default: the trainer's ``default_root_dir``).
+    """
+
+    def __init__(
+        self,
+        n_values: Sequence[int] = (1, 5, 10, 25),
+        radii: Sequence[float] = (2.0, 5.0, 10.0, 20.0),
+        revisit_radius: float | None = None,
+        csv_top_k: int = 10,
+        grid_queries: int = 8,
+        yaw_error: bool = True,
+        max_polar_mb: float = 1024.0,
+        output_dir: str | None = None,
+    ):
+        super().__init__()
+        self.n_values = [int(n) for n in n_values]
+        self.radii = [float(r) for r in radii]
+        self.revisit_radius = revisit_radius
+        self.csv_top_k = int(csv_top_k)
+        self.grid_queries = int(grid_queries)
+        self.yaw_error = yaw_error
+        self.max_polar_bytes = float(max_polar_mb) * 2**20
+        self.output_dir = output_dir
+        self.results: dict[str, dict] = {}
+        self._reset()
+
+    def _reset(self) -> None:
+        self._desc, self._idx, self._polar = [], [], []
+        self._polar_bytes = 0
+        self._polar_dropped = False
+
+    # ----------------------------------------------------------------- collection
+    def _collect(self, outputs) -> None:
+        if not isinstance(outputs, dict) or "descriptor" not in outputs:
+            return
+        self._desc.append(outputs["descriptor"].detach())
+        self._idx.append(outputs["index"].detach())
+        p = outputs.get("polar_bev")
+        if p is not None and self.yaw_error and not self._polar_dropped:
+            nbytes = p.numel() * 2
+            if self._polar_bytes + nbytes > self.max_polar_bytes:
+                self._polar_dropped, self._polar = True, []
+                log.warning("recall: polar BEVs exceed max_polar_mb=%s; yaw error not evaluated", self.max_polar_bytes / 2**20)
+            else:
+                self._polar.append(p.detach().to("cpu", torch.float16))
+                self._polar_bytes += nbytes
+
+    def on_validation_epoch_start(self, trainer, pl_module) -> None:
+        self._reset()
+
+    def on_test_epoch_start(self, trainer, pl_module) -> None:
+        self._reset()
+
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        if not trainer.sanity_checking:
+            self._collect(outputs)
+
+    def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        self._collect(outputs)
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        if trainer.sanity_checking or not self._desc:
+            return
+        self._finish(trainer, pl_module, "val", trainer.datamodule.val_set)
+
+    def on_test_epoch_end(self, trainer, pl_module) -> None:
+        if self._desc:
+            self._finish(trainer, pl_module, "test", trainer.datamodule.test_set)
+
+    # ----------------------------------------------------------------- evaluation
+    def _gathered(self, pl_module) -> tuple[np.ndarray, np.ndarray, torch.Tensor | None]:
+        desc = torch.cat(self._desc)
+        idx = torch.cat(self._idx)
+        polar = torch.cat(self._polar) if self._polar else None
+        trainer = pl_module.trainer
+        if trainer.world_size > 1:
+            desc = pl_module.all_gather(desc).flatten(0, 1)
+            idx = pl_module.all_gather(idx).flatten(0)
+            if polar is not None:
+                polar = pl_module.all_gather(polar.to(pl_module.device)).flatten(0, 1).cpu()
+        desc = desc.float().cpu().numpy()
+        idx = idx.cpu().numpy()
+        uniq, first = np.unique(idx, return_index=True)  # DistributedSampler pads with repeats
+        polar = polar[torch.from_numpy(first)] if polar is not None else None
+        return uniq, desc[first], polar
+
+    def _finish(self, trainer, pl_module, stage: str, dataset) -> None:
+        t0 = time.perf_counter()
+        split = dataset.split
+        idx, desc, polar = self._gathered(pl_module)
+        self._reset()
+        pos_in_arrays = {int(i): k for k, i in enumerate(idx)}
+        db = np.array([i for i in split.db_idx if i in pos_in_arrays], dtype=np.int64)
+        qs = np.array([i for i in split.query_idx if i in pos_in_arrays], dtype=np.int64)
+        if len(db) == 0 or len(qs) == 0:
+            log.warning("%s: no database (%d) or query (%d) descriptors collected; recall skipped", stage, len(db), len(qs))
+            return
+        if len(db) < len(split.db_idx) or len(qs) < len(split.query_idx):
+            log.warning("%s: evaluating on %d/%d database and %d/%d query frames (limited batches)", stage,
+                        len(db), len(split.db_idx), len(qs), len(split.query_idx))
+        revisit = float(self.revisit_radius if self.revisit_radius is not None
+                        else getattr(trainer.datamodule, "revisit_radius", 2.0))
+        dbk = np.array([pos_in_arrays[i] for i in db])
+        qk = np.array([pos_in_arrays[i] for i in qs])
+        index = FlatL2Index(desc.shape[1])
+        index.add(desc[dbk])
+        n1p = one_percent_n(len(db))
+        k = min(max(self.n_values + [n1p, self.csv_top_k, 5]), len(db))
+        ddist, nn = index.search(desc[qk], k)  # nn indexes into db
+        qxy, dbxy = split.xy[qs], split.xy[db]
+        metrics: dict[str, float] = {}
+        try:
+            main = recall_from_retrieval(nn, qxy, dbxy, self.n_values + [n1p], revisit)
+        except ValueError as e:
+            raise ValueError(f"{stage}: {e}") from e
+        for n in self.n_values:
+            metrics[f"{stage}/R@{n}"] = main[n]
+        metrics[f"{stage}/R@1%"] = main[n1p]
+        metrics[f"{stage}/queries_evaluated"] = float(main.evaluated)
+        metrics[f"{stage}/queries_excluded"] = float(main.excluded)
+        for r in self.radii:
+            try:
+                rr = recall_from_retrieval(nn, qxy, dbxy, [1, 5], r)
+            except ValueError:
+                continue
+            metrics[f"{stage}/R@1_at_{_radius_key(r)}m"] = rr[1]
+            metrics[f"{stage}/R@5_at_{_radius_key(r)}m"] = rr[5]
+        top1_dist = np.linalg.norm(dbxy[nn[:, 0]] - qxy, axis=1)
+        correct = top1_dist <= revisit
+        yaw_err = None
+        if polar is not None and len(polar) == len(idx):
+            est = estimate_pair_yaws(polar[torch.from_numpy(qk)], polar[torch.from_numpy(dbk[nn[:, 0]])])
+            yaw_err = yaw_errors_deg(est, split.yaw[qs], split.yaw[db[nn[:, 0]]])
+            from bevpr.evaluation.recall import has_true_match
+
+            has_match = has_true_match(qxy, dbxy, revisit)
+            for key, val in yaw_error_summary(yaw_err[correct], yaw_err[has_match]).items():
+                metrics[f"{stage}/{key}"] = val
+        pl_module.log_dict({k: float(v) for k, v in metrics.items() if not math.isnan(v)}, sync_dist=False)
+        self.results[stage] = metrics
+        log.info("%s recall: %s (%.1fs)", stage, ", ".join(f"{k}={v:.3f}" for k, v in metrics.items()),
+                 time.perf_counter() - t0)
+        if trainer.is_global_zero:
+            self._image_grid(trainer, stage, dataset, qs, db[nn[:, 0]], correct)
+            if stage == "test":
+                self._write_csv(trainer, split, qs, db, nn, ddist, correct, revisit, yaw_err)
+                out = self._out_dir(trainer)
+                (out / "test_metrics.json").write_text(json.dumps(metrics, indent=1))
+
+    def _out_dir(self, trainer) -> Path:
+        out = Path(self.output_dir or trainer.default_root_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        return out
+
+    def _write_csv(self, trainer, split, qs, db, nn, ddist, correct, revisit, yaw_err) -> None:
+        path = self._out_dir(trainer) / "test_queries.csv"
+        k = min(self.csv_top_k, nn.shape[1])
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["query_id", "session", "frame_id", "x", "y", "yaw", "top_k_db_ids", "top_k_dist_m",
+                        "top_k_desc_dist", "top1_correct", "first_correct_rank", "yaw_err_deg"])
+            for r, q in enumerate(qs):
+                ids = [split.frame_name(int(db[j])) for j in nn[r, :k]]
+                dm = np.linalg.norm(split.xy[db[nn[r, :k]]] - split.xy[q], axis=1)
+                hits = np.flatnonzero(np.linalg.norm(split.xy[db[nn[r]]] - split.xy[q], axis=1) <= revisit)
+                w.writerow([
+                    split.frame_name(int(q)), split.session_name(int(q)), split.frame_id(int(q)),
+                    f"{split.xy[q, 0]:.3f}", f"{split.xy[q, 1]:.3f}", f"{split.yaw[q]:.5f}",
+                    ";".join(ids), ";".join(f"{v:.3f}" for v in dm), ";".join(f"{v:.5f}" for v in ddist[r, :k]),
+                    int(correct[r]), int(hits[0]) + 1 if len(hits) else "",
+                    "" if yaw_err is None else f"{yaw_err[r]:.3f}",
+                ])
+        log.info("wrote %s (%d queries)", path, len(qs))
+
+    def _image_grid(self, trainer, stage, dataset, qs, top1, correct) -> None:
+        if self.grid_queries <= 0:
+            return
+        from lightning.pytorch.loggers import TensorBoardLogger
+
+        loggers = [lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)]
+        if not loggers:
+            return
+        import cv2
+        from torchvision.utils import make_grid
+
+        sel = np.linspace(0, len(qs) - 1, min(self.grid_queries, len(qs))).round().astype(int)
+        rows = []
+        for r in sel:
+            a = dataset.preview_image(int(qs[r]))
+            b = dataset.preview_image(int(top1[r]))
+            scale = min(1.0, 512.0 / a.shape[1])
+            if scale < 1:
+                a = cv2.resize(a, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+                b = cv2.resize(b, (a.shape[1], a.shape[0]), interpolation=cv2.INTER_AREA)
+            colour = (0, 200, 0) if correct[r] else (220, 0, 0)
+            b = cv2.copyMakeBorder(b, 3, 3, 3, 3, cv2.BORDER_CONSTANT, value=colour)
+            a = cv2.copyMakeBorder(a, 3, 3, 3, 3, cv2.BORDER_CONSTANT, value=(255, 255, 255))
+            rows += [torch.from_numpy(a).permute(2, 0, 1), torch.from_numpy(b).permute(2, 0, 1)]
+        grid = make_grid(rows, nrow=2, padding=2)
+        for lg in loggers:
+            lg.experiment.add_image(f"{stage}/query_top1", grid, global_step=trainer.global_step)
+
+
+class DataWaitMonitor(Callback):
+    """Share of training time spent waiting for data: wait = time from the end of one step to the start
+    of the next (the loader's ``next``), step = start to end of ``training_step`` + backward + optimizer.
+    The first batch of every epoch (worker start-up) is reported separately. Logs
+    ``train/data_wait_share`` per epoch and writes ``data_wait.json`` at the end of fit."""
+
+    def __init__(self, output_dir: str | None = None):
+        self.output_dir = output_dir
+        self.wait = self.compute = 0.0
+        self.first_wait = []
+        self._last_end = None
+        self._start = None
+        self._epoch_first = True
+        self.history = []
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        self._last_end = time.perf_counter()
+        self._epoch_first = True
+        self._ep_wait = self._ep_compute = 0.0
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        now = time.perf_counter()
+        w = now - (self._last_end or now)
+        if self._epoch_first:
+            self.first_wait.append(w)
+            self._epoch_first = False
+        else:
+            self._ep_wait += w
+        self._start = now
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        now = time.perf_counter()
+        self._ep_compute += now - self._start
+        self._last_end = now
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        tot = self._ep_wait + self._ep_compute
+        share = self._ep_wait / tot if tot > 0 else 0.0
+        self.wait += self._ep_wait
+        self.compute += self._ep_compute
+        self.history.append({"epoch": trainer.current_epoch, "wait_s": self._ep_wait, "step_s": self._ep_compute,
+                             "share": share})
+        pl_module.log("train/data_wait_share", share, on_epoch=True, on_step=False)
+
+    @property
+    def share(self) -> float:
+        tot = self.wait + self.compute
+        return self.wait / tot if tot > 0 else 0.0
+
+    def on_fit_end(self, trainer, pl_module) -> None:
+        if not trainer.is_global_zero:
+            return
+        out = Path(self.output_dir or trainer.default_root_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        summary = {"data_wait_share": self.share, "wait_s": self.wait, "step_s": self.compute,
+                   "first_batch_wait_s": self.first_wait, "epochs": self.history}
+        (out / "data_wait.json").write_text(json.dumps(summary, indent=1))
+        log.info("data waiting: %.1f%% of step time (%.1fs of %.1fs; first batches %s s)", 100 * self.share,
+                 self.wait, self.wait + self.compute, [round(w, 2) for w in self.first_wait])
+
+
+__all__ = ["RecallCallback", "DataWaitMonitor", "L"]

@@ -1,0 +1,1 @@
+"""Training: the LightningModule, batch-hard mining and losses."""

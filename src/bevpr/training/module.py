@@ -1,0 +1,151 @@
+"""LightningModule wrapping :class:`~bevpr.models.place_model.PlaceModel` with batch-hard triplet
+mining, the yaw loss, optimizers, schedulers and logging.
+
+The whole resolved config is the module's only hyper-parameter (``hparams.cfg``), so every checkpoint
+carries it and ``PlaceRecognitionModule.load_from_checkpoint(path)`` rebuilds the model.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import lightning as L
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from bevpr.data import keys
+from bevpr.training.losses import triplet_margin_loss, yaw_cross_entropy
+from bevpr.training.mining import batch_hard, pair_masks
+
+
+class NonFiniteLossError(FloatingPointError):
+    """The loss became NaN or infinite; the message names the step and the batch."""
+
+
+def pairwise_l2(x: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """(B, D) -> (B, B) Euclidean distances with a gradient-safe square root."""
+    sq = (x * x).sum(1)
+    d2 = sq[:, None] + sq[None, :] - 2.0 * x @ x.t()
+    return d2.clamp_min(eps).sqrt()
+
+
+def wrap_to_pi(a: torch.Tensor) -> torch.Tensor:
+    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
+
+
+class PlaceRecognitionModule(L.LightningModule):
+    """Args:
+        cfg: the composed train config (dict or DictConfig): groups backbone/encoder/aggregator/fusion/
+            lidar, node model, loss {margin, yaw_weight, positive_radius, negative_radius}, optimizer
+            (``_partial_`` target), scheduler (``_partial_`` target + ``interval``, or null).
+    """
+
+    def __init__(self, cfg: dict | DictConfig):
+        super().__init__()
+        if isinstance(cfg, DictConfig):
+            cfg = OmegaConf.to_container(cfg, resolve=True)
+        self.save_hyperparameters({"cfg": cfg})
+        from bevpr.models.build import build_place_model
+
+        self.cfg = OmegaConf.create(cfg)
+        self.model = build_place_model(self.cfg)
+        loss = self.cfg.get("loss", {}) or {}
+        data = self.cfg.get("data", {}) or {}
+        self.margin = float(loss.get("margin", 0.2))
+        self.yaw_weight = float(loss.get("yaw_weight", 0.001))
+        self.positive_radius = float(loss.get("positive_radius", data.get("positive_radius", 2.0)))
+        self.negative_radius = float(loss.get("negative_radius", data.get("negative_radius", 3.0)))
+
+    # ----------------------------------------------------------------- forward
+    def forward(self, batch: dict) -> dict:
+        return self.model(batch)
+
+    def compute_loss(self, batch: dict, out: dict) -> dict[str, torch.Tensor]:
+        desc = out["descriptor"]
+        dist = pairwise_l2(desc)
+        pos, neg = pair_masks(batch[keys.POSITION], self.positive_radius, self.negative_radius)
+        mined = batch_hard(dist, pos, neg)
+        trip, active = triplet_margin_loss(mined, self.margin)
+        res = {"triplet_loss": trip, "active_triplets": active}
+        v = mined.valid
+        res["pos_dist"] = mined.pos_dist[v].mean().detach() if v.any() else torch.zeros((), device=desc.device)
+        res["neg_dist"] = mined.neg_dist[v].mean().detach() if v.any() else torch.zeros((), device=desc.device)
+        yaw_loss = torch.zeros((), device=desc.device)
+        head = getattr(self.model, "yaw_head", None)
+        if head is not None and "polar_bev" in out and self.yaw_weight > 0:
+            has_pos = pos.any(dim=1)
+            if has_pos.any():
+                a = torch.nonzero(has_pos).squeeze(1)
+                p = mined.positive[a]
+                polar = out["polar_bev"]
+                rel = wrap_to_pi(batch[keys.YAW][a] - batch[keys.YAW][p])  # query (anchor) vs reference
+                logits = head(polar[a], polar[p])
+                from bevpr.models.yaw import yaw_bins
+
+                yaw_loss = yaw_cross_entropy(logits, yaw_bins(rel, logits.shape[-1]))
+        res["yaw_loss"] = yaw_loss
+        res["loss"] = trip + self.yaw_weight * yaw_loss
+        return res
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        out = self.model(batch)
+        res = self.compute_loss(batch, out)
+        loss = res["loss"]
+        if not torch.isfinite(loss):
+            raise NonFiniteLossError(
+                f"non-finite loss ({loss.item()}; triplet {res['triplet_loss'].item()}, yaw {res['yaw_loss'].item()}) "
+                f"at global step {self.global_step}, epoch {self.current_epoch}, batch {batch_idx} "
+                f"(split indices {batch[keys.INDEX].tolist()}); training stopped"
+            )
+        B = len(batch[keys.INDEX])
+        self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=B)
+        for k in ("triplet_loss", "yaw_loss", "active_triplets", "pos_dist", "neg_dist"):
+            self.log(f"train/{k}", res[k], on_step=True, on_epoch=False, batch_size=B)
+        self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], on_step=True, on_epoch=False,
+                 batch_size=B)
+        return loss
+
+    def _eval_step(self, batch: dict) -> dict:
+        out = self.model(batch)
+        res = {"descriptor": out["descriptor"].detach().float(), "index": batch[keys.INDEX]}
+        if "polar_bev" in out:
+            res["polar_bev"] = out["polar_bev"].detach()
+        return res
+
+    def validation_step(self, batch: dict, batch_idx: int) -> dict:
+        return self._eval_step(batch)
+
+    def test_step(self, batch: dict, batch_idx: int) -> dict:
+        return self._eval_step(batch)
+
+    def predict_step(self, batch: dict, batch_idx: int) -> dict:
+        return self._eval_step(batch)
+
+    # ----------------------------------------------------------------- optim
+    def configure_optimizers(self):
+        opt = instantiate(self.cfg.optimizer, params=[p for p in self.parameters() if p.requires_grad])
+        sched_cfg = self.cfg.get("scheduler")
+        if sched_cfg is None or sched_cfg.get("_target_") in (None, "null"):
+            return opt
+        sched_cfg = OmegaConf.to_container(sched_cfg, resolve=True)
+        interval = sched_cfg.pop("interval", "epoch")
+        sched = instantiate(sched_cfg, optimizer=opt)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": interval}}
+
+    # ----------------------------------------------------------------- exact resume
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["rng_states"] = {
+            "torch": torch.get_rng_state(),
+            "numpy": np.random.get_state(),
+            "python": random.getstate(),
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        st = checkpoint.get("rng_states")
+        if st:
+            torch.set_rng_state(st["torch"])
+            np.random.set_state(st["numpy"])
+            random.setstate(st["python"])
