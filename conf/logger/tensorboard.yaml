@@ -1,0 +1,7 @@
+# tensorboard --logdir outputs/train
+_target_: lightning.pytorch.loggers.TensorBoardLogger
+save_dir: ${paths.output_dir}
+name: tensorboard
+version: ""
+default_hp_metric: false
+log_graph: false

@@ -1,0 +1,2 @@
+# Constant learning rate.
+_target_: null

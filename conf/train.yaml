@@ -1,0 +1,66 @@
+# python -m bevpr.train [group=option ...] [key=value ...]      (multirun: -m backbone=tiny,resnet18 seed=1,2)
+# Groups (flat, DESIGN.md): data backbone encoder aggregator fusion lidar loss optimizer scheduler trainer
+# logger callbacks debug hydra/launcher. Default: the panorama-GeM baseline on the synthetic world, CPU.
+defaults:
+  - data: synthetic
+  - backbone: resnet18
+  - encoder: panorama
+  - aggregator: by_encoder_${encoder}   # gem for encoder=panorama, dft for the BEV encoders
+  - fusion: none
+  - optional lidar: polar_pillars       # used only by fusion=lidar
+  - loss: triplet
+  - optimizer: adam
+  - scheduler: multistep
+  - trainer: cpu
+  - logger: tensorboard
+  - callbacks: default
+  - _self_
+  - debug: null                         # debug=fast: tiny world, tiny backbone, whole loop < 2 min
+  - override hydra/launcher: basic      # hydra/launcher=submitit_slurm (or slurm) with the `slurm` extra
+
+seed: 0
+ckpt_path: null       # resume: `last` (newest last.ckpt of this run dir, else of outputs/train) or a path
+test_after_fit: true  # evaluate the best checkpoint (val/R@1) on the test split at the end
+
+model:
+  num_rings: 40
+  num_sectors: 120
+  bev_channels: 128
+  yaw_temperature: 10.0
+
+datamodule:
+  _target_: bevpr.data.datamodule.PlaceDataModule
+  _recursive_: false
+  data: ${data}
+  batch_size: 16           # frames per batch = 8 pairs of positives
+  eval_batch_size: 32
+  num_workers: 2
+  input: null              # null: from the model (panorama encoder -> panorama, BEV encoders -> images)
+  load_scans: null         # null: from the model (fusion needs LiDAR)
+  image_size: null         # null: images as stored; (H, W) resizes them (intrinsics adjusted)
+  panorama_size: ${oc.select:encoder.panorama_size,null}
+  panorama_elevation_deg: null   # null: the band every camera sees, from the rig calibration
+  augment:
+    enabled: true
+    color_jitter: {brightness: 0.3, contrast: 0.3, saturation: 0.3}
+    erase_p: 0.3
+    random_yaw: true       # exact body-frame yaw (DESIGN.md); panorama: whole-column roll
+  seed: ${seed}
+  persistent_workers: true
+  pin_memory: false
+
+paths:
+  root: outputs/train
+  output_dir: ${hydra:runtime.output_dir}
+
+hydra:
+  run:
+    dir: ${paths.root}/${data.name}/${hydra:runtime.choices.encoder}-${hydra:runtime.choices.backbone}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${paths.root}/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [ckpt_path, hydra.run.dir]

@@ -1,0 +1,18 @@
+# Default: CPU, one process. The default run is sized for <= 15 min on 2 cores.
+_target_: lightning.pytorch.Trainer
+accelerator: cpu
+devices: 1
+max_epochs: 6
+precision: 32-true
+log_every_n_steps: 5
+num_sanity_val_steps: 0
+check_val_every_n_epoch: 1
+use_distributed_sampler: false   # the pair sampler shards itself; eval loaders use DistributedSampler
+deterministic: false
+benchmark: false
+gradient_clip_val: null
+limit_train_batches: null
+limit_val_batches: null
+limit_test_batches: null
+enable_model_summary: true
+default_root_dir: ${paths.output_dir}

@@ -1,0 +1,8 @@
+defaults:
+  - cpu
+  - _self_
+accelerator: gpu
+devices: 1
+max_epochs: 30
+precision: 16-mixed
+benchmark: true

@@ -1,0 +1,111 @@
+"""``python -m bevpr.train`` (``bevpr-train``): train a place-recognition model with Lightning + Hydra.
+
+The run folder (``hydra.run.dir``; one per job in a multirun) receives ``config.yaml`` (the resolved
+config), ``checkpoints/{best,last}.ckpt`` (best on ``val/R@1``), TensorBoard logs under
+``tensorboard/``, ``data_wait.json``, and after the test ``test_queries.csv`` / ``test_metrics.json``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import hydra
+import lightning as L
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+
+log = logging.getLogger(__name__)
+
+
+def _instantiate_callbacks(cfg: DictConfig | None) -> list:
+    if not cfg:
+        return []
+    out = []
+    for name, node in cfg.items():
+        if node is None or node.get("_target_") in (None, "null"):
+            continue
+        out.append(instantiate(node))
+    return out
+
+
+def resolve_ckpt_path(ckpt_path: str | None, output_dir: Path, search_root: Path) -> str | None:
+    """``None`` -> None; ``last`` -> this run's ``checkpoints/last.ckpt`` if present, else the newest
+    ``last.ckpt`` under ``search_root``; anything else must be an existing file."""
+    if ckpt_path in (None, "", "null"):
+        return None
+    if str(ckpt_path) == "last":
+        own = output_dir / "checkpoints" / "last.ckpt"
+        if own.is_file():
+            return str(own)
+        found = sorted(search_root.rglob("last.ckpt"), key=lambda p: p.stat().st_mtime) if search_root.is_dir() else []
+        found = [p for p in found if output_dir not in p.parents]
+        if not found:
+            raise FileNotFoundError(f"ckpt_path=last: no last.ckpt in {own.parent} nor under {search_root}")
+        log.info("ckpt_path=last: resuming from the newest last checkpoint %s", found[-1])
+        return str(found[-1])
+    p = Path(ckpt_path)
+    if not p.is_file():
+        raise FileNotFoundError(f"ckpt_path={ckpt_path}: no such checkpoint file")
+    return str(p)
+
+
+def run_training(cfg: DictConfig) -> dict:
+    """Fit (and test) from a composed train config; returns the final metrics."""
+    from bevpr.training.module import PlaceRecognitionModule
+
+    output_dir = Path(cfg.paths.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    L.seed_everything(int(cfg.seed), workers=True)
+
+    module = PlaceRecognitionModule(cfg)
+    model = module.model
+    dm_cfg = cfg.datamodule
+    overrides = {}
+    if dm_cfg.get("input") is None:
+        overrides["input"] = getattr(model.encoder, "input", "images")
+    if dm_cfg.get("load_scans") is None:
+        overrides["load_scans"] = bool(getattr(model, "needs_lidar", False))
+    datamodule = instantiate(dm_cfg, **overrides)
+
+    callbacks = _instantiate_callbacks(cfg.get("callbacks"))
+    logger = None
+    if cfg.get("logger") and cfg.logger.get("_target_") not in (None, "null"):
+        logger = instantiate(cfg.logger)
+    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger if logger else False)
+    ckpt = resolve_ckpt_path(cfg.get("ckpt_path"), output_dir, Path(cfg.paths.root))
+    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+    if cfg.get("test_after_fit", True):
+        best = None
+        for cb in callbacks:
+            if isinstance(cb, L.pytorch.callbacks.ModelCheckpoint) and cb.best_model_path:
+                best = cb.best_model_path
+        res = trainer.test(module, datamodule=datamodule, ckpt_path=best or None, weights_only=False)
+        if res:
+            metrics.update({k: float(v) for k, v in res[0].items()})
+    if logger is not None and hasattr(logger, "log_hyperparams"):
+        hp = {
+            "backbone": cfg.backbone.get("name"), "encoder": str(cfg.encoder.get("_target_")).rsplit(".", 1)[-1],
+            "aggregator": str(cfg.aggregator.get("_target_")), "seed": int(cfg.seed),
+            "batch_size": int(dm_cfg.batch_size), "lr": float(cfg.optimizer.get("lr", 0.0)),
+            "max_epochs": int(cfg.trainer.max_epochs),
+        }
+        logger.log_hyperparams(hp, {f"hp/{k}": v for k, v in metrics.items() if "R@" in k})
+    log.info("final metrics: %s", {k: round(v, 4) for k, v in metrics.items()})
+    return metrics
+
+
+@hydra.main(version_base="1.3", config_path="../../conf", config_name="train")
+def main(cfg: DictConfig) -> float:
+    os.environ.setdefault("PYTHONWARNINGS", "ignore::UserWarning")
+    metrics = run_training(cfg)
+    return metrics.get("val/R@1", 0.0)  # for sweepers that optimize a value
+
+
+if __name__ == "__main__":
+    main()
