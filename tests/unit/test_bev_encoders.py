@@ -239,6 +239,19 @@ def test_deformable_output_shape_gradients_and_batch_independence():
     torch.testing.assert_close(out[1:].detach(), second, atol=1e-5, rtol=1e-5)
 
 
+def test_rebatching_equals_all_queries_through_all_views():
+    enc = randomize(deformable(C=8))
+    batch = make_rig([0.0, 90.0, 180.0, 270.0], B=2)
+    batch["T_body_cam"][1] = make_rig([0.0, 90.0, 180.0, 270.0], yaw_offset_deg=20.0)["T_body_cam"][0]
+    batch["image_valid"][1, 0] = False
+    feats = random_features(2, 4, 8)
+    with torch.no_grad():
+        fast = enc(feats, batch)
+        enc.rebatch = False
+        naive = enc(feats, batch)
+    torch.testing.assert_close(fast, naive, atol=1e-5, rtol=1e-5)
+
+
 def test_deformable_memory_does_not_hold_a_volume():
     """The rebatched sampling tensors scale with visible queries, never with views x all cells."""
     enc = deformable(C=8, grid=16)

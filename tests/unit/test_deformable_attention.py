@@ -7,7 +7,12 @@ import math
 import pytest
 import torch
 
-from bevpr.models.ops.deformable_attention import multi_scale_deformable_attention
+from bevpr.models.ops.deformable_attention import (
+    multi_scale_deformable_attention,
+    multi_scale_deformable_attention_grid_sample,
+)
+
+IMPLEMENTATIONS = [multi_scale_deformable_attention, multi_scale_deformable_attention_grid_sample]
 
 SHAPES = [(6, 4), (3, 2)]  # mmcv's test fixture sizes
 
@@ -62,50 +67,67 @@ def _inputs(seed: int = 0, bs=2, nq=3, heads=2, ch=3, points=2, dtype=torch.floa
     return value, loc, weights
 
 
-def test_forward_equals_reference_loop():
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+def test_forward_equals_reference_loop(msda):
     value, loc, weights = _inputs()
     shapes = torch.tensor(SHAPES, dtype=torch.long)
-    fast = multi_scale_deformable_attention(value, shapes, loc, weights)
+    fast = msda(value, shapes, loc, weights)
     slow = _reference(value, SHAPES, loc, weights)
     assert fast.shape == (2, 3, 2 * 3)
     torch.testing.assert_close(fast, slow, rtol=1e-10, atol=1e-10)
 
 
-def test_known_sample_pixel_centre_and_corner():
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+def test_known_sample_pixel_centre_and_corner(msda):
     # a single 2x2 map: location of pixel (1, 0)'s centre is x = 1.5 / 2, y = 0.5 / 2
     value = torch.arange(4.0, dtype=torch.float64).view(1, 4, 1, 1)
     loc = torch.tensor([0.75, 0.25], dtype=torch.float64).view(1, 1, 1, 1, 1, 2)
     w = torch.ones(1, 1, 1, 1, 1, dtype=torch.float64)
-    out = multi_scale_deformable_attention(value, [(2, 2)], loc, w)
+    out = msda(value, [(2, 2)], loc, w)
     assert out.item() == pytest.approx(1.0)
     # the top-left corner (0, 0) lies a quarter into the top-left pixel's support: 1/4 of its value
     loc0 = torch.zeros(1, 1, 1, 1, 1, 2, dtype=torch.float64)
     value1 = torch.ones(1, 4, 1, 1, dtype=torch.float64)
-    assert multi_scale_deformable_attention(value1, [(2, 2)], loc0, w).item() == pytest.approx(0.25)
+    assert msda(value1, [(2, 2)], loc0, w).item() == pytest.approx(0.25)
 
 
-def test_gradients_equal_reference_loop():
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+def test_gradients_equal_reference_loop(msda):
     value, loc, weights = _inputs(seed=1, bs=1, nq=2)
     tensors_fast = [t.clone().requires_grad_(True) for t in (value, loc, weights)]
     tensors_slow = [t.clone().requires_grad_(True) for t in (value, loc, weights)]
     g = torch.Generator().manual_seed(2)
     upstream = torch.randn(1, 2, 6, generator=g, dtype=torch.float64)
-    (multi_scale_deformable_attention(tensors_fast[0], SHAPES, *tensors_fast[1:]) * upstream).sum().backward()
+    (msda(tensors_fast[0], SHAPES, *tensors_fast[1:]) * upstream).sum().backward()
     (_reference(tensors_slow[0], SHAPES, *tensors_slow[1:]) * upstream).sum().backward()
     for a, b in zip(tensors_fast, tensors_slow):
         torch.testing.assert_close(a.grad, b.grad, rtol=1e-9, atol=1e-9)
 
 
-def test_gradcheck():
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+def test_gradcheck(msda):
     value, loc, weights = _inputs(seed=3, bs=1, nq=2, heads=2, ch=2, points=1)
     loc = loc.clamp(0.05, 0.95)
     args = [t.clone().requires_grad_(True) for t in (value, loc, weights)]
-    assert torch.autograd.gradcheck(
-        lambda v, l, w: multi_scale_deformable_attention(v, SHAPES, l, w), args, eps=1e-6, atol=1e-5
-    )
+    assert torch.autograd.gradcheck(lambda v, l, w: msda(v, SHAPES, l, w), args, eps=1e-6, atol=1e-5)
 
 
-def test_shape_mismatch_is_refused():
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+def test_shape_mismatch_is_refused(msda):
     value, loc, weights = _inputs()
     with pytest.raises(ValueError, match="keys"):
-        multi_scale_deformable_attention(value[:, :-1], SHAPES, loc, weights)
+        msda(value[:, :-1], SHAPES, loc, weights)
+
+
+def test_implementations_agree_at_scale():
+    g = torch.Generator().manual_seed(5)
+    shapes = [(7, 12), (4, 6)]
+    value = torch.randn(3, 7 * 12 + 4 * 6, 4, 8, generator=g)
+    loc = torch.rand(3, 50, 4, 2, 5, 2, generator=g) * 1.2 - 0.1
+    w = torch.rand(3, 50, 4, 2, 5, generator=g)
+    torch.testing.assert_close(
+        multi_scale_deformable_attention(value, shapes, loc, w),
+        multi_scale_deformable_attention_grid_sample(value, shapes, loc, w),
+        atol=1e-5,
+        rtol=1e-5,
+    )

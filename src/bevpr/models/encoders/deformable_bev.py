@@ -170,6 +170,8 @@ class DeformableBEVEncoder(nn.Module):
         self_attention: add deformable self-attention over the BEV in every layer.
         self_attention_points: sampling points per head of the self-attention.
         dropout: dropout rate.
+        rebatch: process per view only the queries it sees (default). ``False`` sends every query
+            through every view (same result, for benchmarks and tests).
 
     ``forward(features (B, V, C, h, w), batch) -> (B, out_channels, X, Y)``.
     """
@@ -191,6 +193,7 @@ class DeformableBEVEncoder(nn.Module):
         self_attention: bool = True,
         self_attention_points: int = 4,
         dropout: float = 0.0,
+        rebatch: bool = True,
     ) -> None:
         super().__init__()
         self.in_channels = int(in_channels)
@@ -201,6 +204,7 @@ class DeformableBEVEncoder(nn.Module):
         self.num_anchors = int(num_anchors)
         self.num_heads = int(num_heads)
         self.num_points = int(num_points)
+        self.rebatch = bool(rebatch)
         Q = self.grid_size**2
         self.register_buffer(
             "anchors", pillar_points(self.grid_size, self.bev_range, self.z_range, self.num_anchors).float(),
@@ -231,7 +235,11 @@ class DeformableBEVEncoder(nn.Module):
         B, V, Q, A = valid.shape
         seen = valid.any(-1)  # (B, V, Q): the view sees >= 1 anchor of the query
         count = seen.sum(1).clamp(min=1)  # (B, Q)
-        index, keep = rebatch_visible(seen.view(B * V, Q))  # per sample and view
+        if self.rebatch:
+            index, keep = rebatch_visible(seen.view(B * V, Q))  # per sample and view
+        else:
+            index = torch.arange(Q, device=seen.device).expand(B * V, Q)
+            keep = torch.ones(B * V, Q, dtype=torch.bool, device=seen.device)
         ref_sel = torch.gather(ref.view(B * V, Q, A * 2), 1, index[..., None].expand(-1, -1, A * 2))
         valid_sel = torch.gather(valid.view(B * V, Q, A), 1, index[..., None].expand(-1, -1, A)) & keep[..., None]
         flat = index + (torch.arange(B * V, device=index.device) // V * Q)[:, None]

@@ -7,6 +7,16 @@ sampling is bilinear with zero padding and ``align_corners=False``, i.e. the con
 coordinate is ``x * W - 0.5`` (pixel centres at integers) and taps outside the map read 0. The
 attention weights are used as given (callers normalize them, usually a softmax per head jointly
 over levels x points). Runs on CPU; no compiled extension is needed.
+
+Two implementations with identical results:
+- :func:`multi_scale_deformable_attention` (used by the models): each sampling point becomes its four
+  bilinear taps, and one ``F.embedding_bag(mode="sum", per_sample_weights=...)`` per call gathers and
+  sums the value rows of all taps of a (query, head) with weight = attention weight x bilinear
+  coefficient (0 for taps outside the map). The (queries x points x channels) tensor of samples is
+  never formed: memory is O(queries x heads x levels x points x 4) indices and weights (int32/float),
+  and on CPU it runs about twice as fast as the ``grid_sample`` formulation.
+- :func:`multi_scale_deformable_attention_grid_sample`: mmcv's ``grid_sample`` formulation, kept as a
+  second reference for tests.
 """
 
 from __future__ import annotations
@@ -21,25 +31,7 @@ def _shapes_as_list(spatial_shapes: torch.Tensor | list | tuple) -> list[tuple[i
     return [(int(h), int(w)) for h, w in spatial_shapes]
 
 
-def multi_scale_deformable_attention(
-    value: torch.Tensor,
-    spatial_shapes: torch.Tensor | list | tuple,
-    sampling_locations: torch.Tensor,
-    attention_weights: torch.Tensor,
-) -> torch.Tensor:
-    """Weighted sum of bilinear samples of multi-level value maps.
-
-    Args:
-        value: (bs, sum_l H_l * W_l, heads, C_h); levels concatenated in order, each flattened
-            row-major (index y * W_l + x).
-        spatial_shapes: (levels, 2) as (H_l, W_l); a long tensor or a list of pairs.
-        sampling_locations: (bs, queries, heads, levels, points, 2) as (x, y) in [0, 1].
-        attention_weights: (bs, queries, heads, levels, points), not normalized here.
-
-    Returns:
-        (bs, queries, heads * C_h): per head, the sum over levels and points of weight * sample,
-        heads concatenated along channels.
-    """
+def _check(value, spatial_shapes, sampling_locations, attention_weights) -> list[tuple[int, int]]:
     shapes = _shapes_as_list(spatial_shapes)
     bs, num_keys, heads, ch = value.shape
     _, nq, heads_l, levels, points, _ = sampling_locations.shape
@@ -52,9 +44,93 @@ def multi_scale_deformable_attention(
         raise ValueError(f"value has {num_keys} keys but spatial_shapes {shapes} sum to a different count")
     if attention_weights.shape != sampling_locations.shape[:-1]:
         raise ValueError(
-            f"attention_weights {tuple(attention_weights.shape)} must be "
-            f"{tuple(sampling_locations.shape[:-1])}"
+            f"attention_weights {tuple(attention_weights.shape)} must be {tuple(sampling_locations.shape[:-1])}"
         )
+    return shapes
+
+
+def multi_scale_deformable_attention(
+    value: torch.Tensor,
+    spatial_shapes: torch.Tensor | list | tuple,
+    sampling_locations: torch.Tensor,
+    attention_weights: torch.Tensor,
+) -> torch.Tensor:
+    """Weighted sum of bilinear samples of multi-level value maps (mmcv semantics).
+
+    Args:
+        value: (bs, sum_l H_l * W_l, heads, C_h); levels concatenated in order, each flattened
+            row-major (index y * W_l + x).
+        spatial_shapes: (levels, 2) as (H_l, W_l); a long tensor or a list of pairs.
+        sampling_locations: (bs, queries, heads, levels, points, 2) as (x, y) in [0, 1] ((0, 0) the
+            top-left corner of the map, (1, 1) the bottom-right corner).
+        attention_weights: (bs, queries, heads, levels, points), not normalized here.
+
+    Returns:
+        (bs, queries, heads * C_h): per head, the sum over levels and points of weight * bilinear
+        sample (zero padding, ``align_corners=False``), heads concatenated along channels.
+        Differentiable in all three tensor inputs.
+    """
+    shapes = _check(value, spatial_shapes, sampling_locations, attention_weights)
+    bs, num_keys, heads, ch = value.shape
+    _, nq, _, levels, points, _ = sampling_locations.shape
+    # embedding table: row (b * heads + m) * num_keys + key
+    table = value.permute(0, 2, 1, 3).reshape(bs * heads * num_keys, ch)
+    index_dtype = torch.int32 if table.shape[0] < 2**31 else torch.int64
+    dev = value.device
+    base = (torch.arange(bs, device=dev)[:, None, None] * heads + torch.arange(heads, device=dev)) * num_keys
+    base = base[..., None]  # (bs, 1, heads, 1)
+    index = torch.empty(bs, nq, heads, levels, points, 4, dtype=index_dtype, device=dev)
+    weight = torch.empty(bs, nq, heads, levels, points, 4, dtype=value.dtype, device=dev)
+    start = 0
+    for level, (h, w) in enumerate(shapes):
+        px = sampling_locations[:, :, :, level, :, 0] * w - 0.5  # (bs, nq, heads, points)
+        py = sampling_locations[:, :, :, level, :, 1] * h - 0.5
+        x0f, y0f = px.floor(), py.floor()
+        fx, fy = px - x0f, py - y0f
+        x0, y0 = x0f.to(torch.int64), y0f.to(torch.int64)
+        aw = attention_weights[:, :, :, level]
+        tap = 0
+        for dy, wy in ((0, 1.0 - fy), (1, fy)):
+            yi = y0 + dy
+            y_in = (yi >= 0) & (yi < h)
+            for dx, wx in ((0, 1.0 - fx), (1, fx)):
+                xi = x0 + dx
+                inside = y_in & (xi >= 0) & (xi < w)
+                index[:, :, :, level, :, tap] = torch.where(inside, yi * w + xi, 0) + (base + start)
+                weight[:, :, :, level, :, tap] = aw * wx * wy * inside
+                tap += 1
+        start += h * w
+    out = F.embedding_bag(
+        index.view(bs * nq * heads, levels * points * 4),
+        table,
+        per_sample_weights=weight.view(bs * nq * heads, levels * points * 4),
+        mode="sum",
+    )
+    return out.view(bs, nq, heads * ch)
+
+
+def multi_scale_deformable_attention_grid_sample(
+    value: torch.Tensor,
+    spatial_shapes: torch.Tensor | list | tuple,
+    sampling_locations: torch.Tensor,
+    attention_weights: torch.Tensor,
+) -> torch.Tensor:
+    """Same result as :func:`multi_scale_deformable_attention`, by mmcv's ``grid_sample`` formulation.
+
+    Args:
+        value: (bs, sum_l H_l * W_l, heads, C_h); levels concatenated in order, each flattened
+            row-major (index y * W_l + x).
+        spatial_shapes: (levels, 2) as (H_l, W_l); a long tensor or a list of pairs.
+        sampling_locations: (bs, queries, heads, levels, points, 2) as (x, y) in [0, 1].
+        attention_weights: (bs, queries, heads, levels, points), not normalized here.
+
+    Returns:
+        (bs, queries, heads * C_h): per head, the sum over levels and points of weight * sample,
+        heads concatenated along channels.
+    """
+    shapes = _check(value, spatial_shapes, sampling_locations, attention_weights)
+    bs, _, heads, ch = value.shape
+    _, nq, _, levels, points, _ = sampling_locations.shape
     value_levels = value.split([h * w for h, w in shapes], dim=1)
     grids = 2.0 * sampling_locations - 1.0
     samples = []
