@@ -71,6 +71,15 @@ def _single_thread_on_cpu(device: torch.device):
         torch.set_num_threads(n)
 
 
+def _to_dense(features: torch.Tensor, indices: torch.Tensor, spatial_shape, batch_size: int) -> torch.Tensor:
+    """(N, C) features at (N, 4) [b, d0, d1, d2] indices -> dense (B, C, d0, d1, d2) (spconv's own
+    ``dense()`` indexes with a list, which newer torch versions deprecate)."""
+    out = features.new_zeros(batch_size, *[int(v) for v in spatial_shape], features.shape[1])
+    idx = indices.long()
+    out[idx[:, 0], idx[:, 1], idx[:, 2], idx[:, 3]] = features
+    return out.permute(0, 4, 1, 2, 3).contiguous()
+
+
 class CylinderSparseEncoder(nn.Module):
     """LiDAR points -> polar BEV (B, out_channels, R, S) with sparse 3D convolutions (spconv).
 
@@ -185,7 +194,8 @@ class CylinderSparseEncoder(nn.Module):
         else:
             x = self._spconv.SparseConvTensor(features, indices, shape, B)
             with _single_thread_on_cpu(features.device):
-                dense = self.sparse(x).dense()  # (B, C, H/2, R, S + 2p)
+                y = self.sparse(x)
+            dense = _to_dense(y.features, y.indices, y.spatial_shape, B)  # (B, C, H/2, R, S + 2p)
             dense = dense[..., p : p + S]
         C, Hh = dense.shape[1], dense.shape[2]
         bev = self.compress(dense.reshape(B, C * Hh, R, S))

@@ -1,0 +1,13 @@
+# Polar pillars (default LiDAR encoder of fusion=lidar; pure PyTorch, trains on CPU): points ->
+# cylindrical cells on exactly the visual polar grid -> per-point MLP -> scatter-max -> height
+# compression -> polar convs (circular along sectors) -> polar BEV (B, out_channels, R, S).
+_target_: bevpr.models.lidar.polar_pillars.PolarPillarsEncoder
+num_rings: ${model.num_rings}
+num_sectors: ${model.num_sectors}
+bev_range: ${data.bev_range}        # radius of the polar disc, metres (same as the visual BEV)
+z_range: ${data.z_range}            # body-frame heights kept, metres
+num_heights: 8                      # height bins before height compression
+point_channels: [32, 64]            # per-point MLP widths
+out_channels: ${model.bev_channels} # 128 LiDAR + 128 visual channels in the paper
+num_blocks: 2                       # 3x3 polar conv blocks after height compression
+intensity_scale: ${oc.select:data.intensity_scale,1.0}
