@@ -59,18 +59,18 @@ def _worker_init(_):
 
 class PlaceDataModule(L.LightningDataModule):
     """Args:
-        data: the data config (dict): root, train_sessions, val/test {database, queries}, radii, max_points.
-        batch_size: training frames per batch (pairs of positives; even).
-        eval_batch_size: frames per evaluation batch.
-        num_workers: loader processes (0: in the main process).
-        input: "images" (BEV encoders) or "panorama" (the panorama encoder); set from the model.
-        load_scans: load LiDAR scans (fusion models); set from the model.
-        image_size: (H, W) to resize camera images to, None for the stored size.
-        panorama_size: (Hp, Wp) of the panorama (input="panorama").
-        panorama_elevation_deg: (min, max) degrees, or None (from the rig).
-        augment: {color_jitter: {brightness, contrast, saturation}, erase_p, random_yaw} (training only).
-        seed: sampler / augmentation seed.
-        root: dataset root override (default: from ``data``).
+    data: the data config (dict): root, train_sessions, val/test {database, queries}, radii, max_points.
+    batch_size: training frames per batch (pairs of positives; even).
+    eval_batch_size: frames per evaluation batch.
+    num_workers: loader processes (0: in the main process).
+    input: "images" (BEV encoders) or "panorama" (the panorama encoder); set from the model.
+    load_scans: load LiDAR scans (fusion models); set from the model.
+    image_size: (H, W) to resize camera images to, None for the stored size.
+    panorama_size: (Hp, Wp) of the panorama (input="panorama").
+    panorama_elevation_deg: (min, max) degrees, or None (from the rig).
+    augment: {color_jitter: {brightness, contrast, saturation}, erase_p, random_yaw} (training only).
+    seed: sampler / augmentation seed.
+    root: dataset root override (default: from ``data``).
     """
 
     def __init__(
@@ -179,12 +179,18 @@ class PlaceDataModule(L.LightningDataModule):
             log.info("train split: %d frames (%d with a positive) from %s", len(split), n_pos, names)
         if stage in (None, "fit", "validate") and self.val_set is None:
             self.val_set = self._dataset(self._eval_split("val", "val"), train=False)
-            log.info("val split: %d database + %d query frames", len(self.val_set.split.db_idx),
-                     len(self.val_set.split.query_idx))
+            log.info(
+                "val split: %d database + %d query frames",
+                len(self.val_set.split.db_idx),
+                len(self.val_set.split.query_idx),
+            )
         if stage in (None, "test") and self.test_set is None:
             self.test_set = self._dataset(self._eval_split("test", "test"), train=False)
-            log.info("test split: %d database + %d query frames", len(self.test_set.split.db_idx),
-                     len(self.test_set.split.query_idx))
+            log.info(
+                "test split: %d database + %d query frames",
+                len(self.test_set.split.db_idx),
+                len(self.test_set.split.query_idx),
+            )
 
     # ------------------------------------------------------------------ loaders
     def _dist(self) -> tuple[int, int]:
@@ -196,8 +202,11 @@ class PlaceDataModule(L.LightningDataModule):
     def _loader_kwargs(self) -> dict:
         kw = {"num_workers": self.num_workers, "pin_memory": self.pin_memory}
         if self.num_workers > 0:
-            kw.update(persistent_workers=self.persistent_workers, prefetch_factor=self.prefetch_factor,
-                      worker_init_fn=_worker_init)
+            kw.update(
+                persistent_workers=self.persistent_workers,
+                prefetch_factor=self.prefetch_factor,
+                worker_init_fn=_worker_init,
+            )
         return kw
 
     def train_batch_sampler(self) -> PositivePairBatchSampler:
@@ -205,8 +214,14 @@ class PlaceDataModule(L.LightningDataModule):
         split = self.train_set.split
         sep = self.negative_radius if self.separation is None else float(self.separation)
         return PositivePairBatchSampler(
-            self.train_positives, split.session_id, self.batch_size, xy=split.xy, separation=sep,
-            seed=self.seed, rank=rank, world_size=world,
+            self.train_positives,
+            split.session_id,
+            self.batch_size,
+            xy=split.xy,
+            separation=sep,
+            seed=self.seed,
+            rank=rank,
+            world_size=world,
         )
 
     def train_dataloader(self) -> DataLoader:

@@ -96,8 +96,9 @@ class PanoramaProjector:
         stacked = np.ascontiguousarray(np.concatenate(list(images), axis=0))
         if stacked.shape[0] != self.num_views * self.image_hw[0]:
             raise ValueError(f"panorama: expected {self.num_views} images of {self.image_hw}, got {stacked.shape}")
-        return cv2.remap(stacked, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                         borderValue=0)
+        return cv2.remap(
+            stacked, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+        )
 
 
 _CACHE: dict[str, PanoramaProjector] = {}
@@ -108,7 +109,9 @@ def get_projector(K, T_body_cam, image_hw, pano_hw, elevation_range=None) -> Pan
     h = hashlib.sha1()
     for a in (np.asarray(K, np.float64), np.asarray(T_body_cam, np.float64)):
         h.update(a.tobytes())
-    h.update(repr((tuple(image_hw), tuple(pano_hw), None if elevation_range is None else tuple(elevation_range))).encode())
+    h.update(
+        repr((tuple(image_hw), tuple(pano_hw), None if elevation_range is None else tuple(elevation_range))).encode()
+    )
     key = h.hexdigest()
     proj = _CACHE.get(key)
     if proj is None:

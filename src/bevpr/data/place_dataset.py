@@ -85,8 +85,15 @@ def make_split(name: str, parts: Sequence[tuple[Session, str, bool]]) -> Split:
     frm = np.concatenate(frm) if frm else np.zeros(0, int)
     xy = np.array([sessions[s].xy[f] for s, f in zip(sid, frm)]).reshape(-1, 2)
     yaw = np.array([sessions[s].yaw[f] for s, f in zip(sid, frm)], dtype=np.float64)
-    return Split(name, sessions, sid.astype(np.int64), frm.astype(np.int64), xy, yaw,
-                 np.concatenate(qry).astype(bool) if qry else np.zeros(0, bool))
+    return Split(
+        name,
+        sessions,
+        sid.astype(np.int64),
+        frm.astype(np.int64),
+        xy,
+        yaw,
+        np.concatenate(qry).astype(bool) if qry else np.zeros(0, bool),
+    )
 
 
 def train_split(sessions: Sequence[Session], region: str = "train") -> Split:
@@ -162,8 +169,9 @@ class PlaceDataset(Dataset):
         self.split = split
         self.want_images = want_images
         self.panorama_hw = None if panorama_hw is None else (int(panorama_hw[0]), int(panorama_hw[1]))
-        self.panorama_elev = None if panorama_elevation_deg is None else tuple(
-            math.radians(float(e)) for e in panorama_elevation_deg)
+        self.panorama_elev = (
+            None if panorama_elevation_deg is None else tuple(math.radians(float(e)) for e in panorama_elevation_deg)
+        )
         self.load_scans = load_scans
         self.max_points = int(max_points)
         self.camera_augment = camera_augment
@@ -179,7 +187,8 @@ class PlaceDataset(Dataset):
                 if len(sizes) != 1:
                     raise PlaceDatasetError(
                         f"session '{s.name}': cameras have different image sizes {sorted(sizes)}; set "
-                        "datamodule.image_size to resize them to one size")
+                        "datamodule.image_size to resize them to one size"
+                    )
                 hw = sizes.pop()
             else:
                 hw = (int(image_hw[0]), int(image_hw[1]))
@@ -188,8 +197,9 @@ class PlaceDataset(Dataset):
             self._calib.append((hw, Ks, Ts, s.calibration.T_body_lidar.astype(np.float32)))
         hws = {c[0] for c in self._calib}
         if len(hws) != 1:
-            raise PlaceDatasetError(f"{split.name} split: sessions have different image sizes {sorted(hws)}; set "
-                                    "datamodule.image_size")
+            raise PlaceDatasetError(
+                f"{split.name} split: sessions have different image sizes {sorted(hws)}; set datamodule.image_size"
+            )
         self.image_hw = hws.pop()
 
     def __len__(self) -> int:

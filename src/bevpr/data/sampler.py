@@ -23,13 +23,13 @@ from torch.utils.data import Sampler
 
 class PositivePairBatchSampler(Sampler[list[tuple[int, int]]]):
     """Args:
-        positives: per frame, indices of its positives (from a KD-tree on positions).
-        session_id: (N,) session of each frame.
-        batch_size: frames per batch, even, >= 4.
-        xy: (N, 2) positions, used with ``separation`` to keep places in a batch apart (optional).
-        separation: metres; anchors within this of a frame already in the batch are deferred.
-        seed: base seed; the epoch's order depends on (seed, epoch) only.
-        rank, world_size: DDP sharding of batches.
+    positives: per frame, indices of its positives (from a KD-tree on positions).
+    session_id: (N,) session of each frame.
+    batch_size: frames per batch, even, >= 4.
+    xy: (N, 2) positions, used with ``separation`` to keep places in a batch apart (optional).
+    separation: metres; anchors within this of a frame already in the batch are deferred.
+    seed: base seed; the epoch's order depends on (seed, epoch) only.
+    rank, world_size: DDP sharding of batches.
     """
 
     def __init__(
