@@ -214,7 +214,10 @@ def test_bad_frames_are_skipped_counted_and_reported(tmp_path, capsys):
     assert not written & {ts[3], ts[5], ts[7]}
     # strict mode raises on the first one, naming the file
     cfg.convert.strict = True
-    with pytest.raises(RawDataError, match=rf"{ts[3]}\.bin"):
+    with pytest.raises(RawDataError, match=rf"Cam4/{ts[5]}\.tiff: image is missing"):
+        nclt.prepare_nclt(cfg, {"overwrite": True})
+    fx.image_path(s, 4, ts[5]).write_bytes(fx.image_path(s, 4, ts[6]).read_bytes())  # only the bad scan is left
+    with pytest.raises(RawDataError, match=rf"{ts[3]}\.bin: truncated"):
         nclt.prepare_nclt(cfg, {"overwrite": True})
 
 

@@ -45,7 +45,6 @@ from bevpr.data.format import (
     CameraCalibration,
     PlaceDatasetError,
     RigCalibration,
-    SessionWriter,
     write_dataset_manifest,
     write_image,
     write_scan,
@@ -58,16 +57,13 @@ from bevpr.data.raw_utils import (
     RegionSpec,
     assign_regions,
     auto_val_center,
-    conversion_key,
+    convert_session,
     crop_and_resize,
     flip_pose,
     interpolate_poses,
     match_nearest,
-    prepare_resume,
     read_numeric_csv,
     require_file,
-    run_frame_jobs,
-    session_complete,
     subsample_by_distance,
 )
 from bevpr.geometry.camera import rotate_cw_camera_transform, rotate_intrinsics_cw
@@ -347,6 +343,9 @@ def _candidates(raw: Path, session: str, conv: dict, cams: list[int], report: Co
                 str(idir / f"Cam{cam}" / f"{ts[np.flatnonzero(miss)[0]]}{conv['image_suffix']}"),
                 int(miss.sum()),
             )
+            if conv.get("strict"):
+                missing = idir / f"Cam{cam}" / f"{ts[np.flatnonzero(miss)[0]]}{conv['image_suffix']}"
+                raise RawDataError(f"{missing}: image is missing (no Cam{cam} image within the tolerance)")
         keep &= m >= 0
         img_files[cam] = np.array([str(idir / f"Cam{cam}" / cnames[j]) if j >= 0 else "" for j in m], dtype=object)
     sizes = np.array([(vdir / n).stat().st_size for n in names])
@@ -465,45 +464,23 @@ def prepare_nclt(data_cfg, options=None, **_) -> Path:
 
 
 def _convert_session(root, s, cand, kept, native_xy, spec, calib, conv, params, workers, overwrite, report):
-    sdir = root / s
-    key = conversion_key({**params, "session": s})
     regions = assign_regions(native_xy, spec)
-    if not overwrite and session_complete(sdir, key):
-        report.notes.append(f"{s}: already complete, kept as is")
-        for r in regions:
-            report.count(s, r)
-        return
-    reuse = prepare_resume(sdir, key, overwrite)
-    writer = SessionWriter(root, s, calib, image_ext=conv.get("image_ext", ".jpg"))
-    jobs, rows = [], []
+    frames = []
     for fid, i in enumerate(kept):
-        rows.append((fid, i))
-        if reuse and writer.has_frame(fid, with_scan=True):
-            continue
-        jobs.append(
+        job = {"scan": cand["scan"][i], "images": {c.name: cand["images"][int(c.name[3:])][i] for c in calib.cameras}}
+        frames.append(
             {
-                "frame_id": fid,
-                "scan": cand["scan"][i],
-                "images": {c.name: cand["images"][int(c.name[3:])][i] for c in calib.cameras},
-                "out_images": {c.name: str(writer.dir / writer.image_relpath(c.name, fid)) for c in calib.cameras},
-                "out_scan": str(writer.dir / writer.scan_relpath(fid)),
+                "timestamp_us": int(cand["ts"][i]),
+                "position": cand["pos"][i],
+                "quaternion": cand["quat"][i],
+                "region": str(regions[fid]),
+                "job": job,
             }
         )
-    results = {}
     st = _STATE
-    init_args = (st["u2d_paths"], root / ".cache", st["crop"], st["out_hw"], st["max_range"])
-    for res in run_frame_jobs(_frame_job, jobs, workers, _init_worker, init_args):
-        results[res["frame_id"]] = res
-        if not res["ok"] and conv.get("strict"):
-            raise RawDataError(res["detail"])
-    for fid, i in rows:
-        res = results.get(fid)
-        if res is not None and not res["ok"]:
-            report.skip(s, res["reason"], res["detail"])
-            continue
-        report.count(s, "written" if res is not None else "resumed")
-        report.count(s, regions[fid])
-        writer.add_frame(
-            fid, int(cand["ts"][i]), cand["pos"][i], cand["quat"][i], str(regions[fid]), images=None, has_scan=True
-        )
-    writer.finalize()
+    convert_session(
+        root, s, calib, frames, _frame_job, params, report,
+        image_ext=conv.get("image_ext", ".jpg"), workers=workers, overwrite=overwrite, strict=bool(conv.get("strict")),
+        initializer=_init_worker,
+        initargs=(st["u2d_paths"], root / ".cache", st["crop"], st["out_hw"], st["max_range"]),
+    )  # fmt: skip

@@ -347,3 +347,67 @@ def run_frame_jobs(fn, jobs: list, workers: int = 1, initializer=None, initargs=
         max_workers=int(workers), mp_context=ctx, initializer=initializer, initargs=initargs
     ) as ex:
         yield from ex.map(fn, jobs, chunksize=max(1, min(16, len(jobs) // (4 * int(workers)) or 1)))
+
+
+def convert_session(
+    root: Path,
+    name: str,
+    calib,
+    frames: list[dict],
+    job_fn,
+    params: dict,
+    report: ConversionReport,
+    *,
+    image_ext: str = ".jpg",
+    workers: int = 1,
+    overwrite: bool = False,
+    strict: bool = False,
+    initializer=None,
+    initargs=(),
+) -> Path:
+    """Write one session of a raw conversion: resumable, atomic per frame, skips counted.
+
+    ``frames`` are in final order (frame_id = position), each with ``timestamp_us``, ``position``
+    (3,), ``quaternion`` (4,), ``region`` and ``job`` (a picklable dict for ``job_fn``; the runner
+    adds ``frame_id``, ``out_images`` {camera: path} and ``out_scan``). ``job_fn(job)`` writes the
+    frame's files and returns {"frame_id", "ok"[, "reason", "detail"]}. A session already complete
+    with the same ``params`` is kept; otherwise frames whose files exist (same params) are reused.
+    """
+    from bevpr.data.format import SessionWriter
+
+    sdir = Path(root) / name
+    key = conversion_key({**params, "session": name})
+    if not overwrite and session_complete(sdir, key):
+        report.notes.append(f"{name}: already complete, kept as is")
+        for f in frames:
+            report.count(name, f["region"])
+        return sdir
+    reuse = prepare_resume(sdir, key, overwrite)
+    writer = SessionWriter(root, name, calib, image_ext=image_ext)
+    jobs = []
+    for fid, f in enumerate(frames):
+        if reuse and writer.has_frame(fid, with_scan=True):
+            continue
+        job = dict(f["job"])
+        job["frame_id"] = fid
+        job["out_images"] = {c: str(writer.dir / writer.image_relpath(c, fid)) for c in calib.camera_names}
+        job["out_scan"] = str(writer.dir / writer.scan_relpath(fid))
+        jobs.append(job)
+    results = {}
+    for res in run_frame_jobs(job_fn, jobs, workers, initializer, initargs):
+        results[res["frame_id"]] = res
+        if not res["ok"] and strict:
+            raise RawDataError(res["detail"])
+    for fid, f in enumerate(frames):
+        res = results.get(fid)
+        if res is not None and not res["ok"]:
+            report.skip(name, res["reason"], res["detail"])
+            continue
+        report.count(name, "written" if res is not None else "resumed")
+        report.count(name, f["region"])
+        writer.add_frame(
+            fid, int(f["timestamp_us"]), f["position"], f["quaternion"], str(f["region"]), images=None, has_scan=True
+        )
+    if not writer.records:
+        raise RawDataError(f"{sdir}: no frame of session {name} could be converted (see the skip report)")
+    return writer.finalize()
