@@ -43,8 +43,16 @@ def to_points(rho, th, z, inten, dyaw=0.0):
 
 def pillars(**kw):
     torch.manual_seed(0)
-    args = dict(num_rings=R, num_sectors=S, bev_range=RANGE, z_range=Z, num_heights=H, point_channels=(8, 16),
-                out_channels=12, num_blocks=1)
+    args = dict(
+        num_rings=R,
+        num_sectors=S,
+        bev_range=RANGE,
+        z_range=Z,
+        num_heights=H,
+        point_channels=(8, 16),
+        out_channels=12,
+        num_blocks=1,
+    )
     args.update(kw)
     return PolarPillarsEncoder(**args).eval()
 
@@ -71,9 +79,19 @@ def test_cells_follow_geometry_polar_conventions():
 
 def test_out_of_range_and_non_finite_points_are_masked():
     grid = make_grid(R, S, H, RANGE, Z)
-    pts = torch.tensor([[[RANGE + 0.1, 0.0, 1.0, 0.0], [1.0, 1.0, Z[1] + 0.1, 0.0], [1.0, 1.0, Z[0] - 0.1, 0.0],
-                         [float("nan"), 1.0, 1.0, 0.0], [1.0, float("inf"), 1.0, 0.0], [1.0, 1.0, 1.0, float("nan")],
-                         [1.0, 1.0, 1.0, 0.5]]])
+    pts = torch.tensor(
+        [
+            [
+                [RANGE + 0.1, 0.0, 1.0, 0.0],
+                [1.0, 1.0, Z[1] + 0.1, 0.0],
+                [1.0, 1.0, Z[0] - 0.1, 0.0],
+                [float("nan"), 1.0, 1.0, 0.0],
+                [1.0, float("inf"), 1.0, 0.0],
+                [1.0, 1.0, 1.0, float("nan")],
+                [1.0, 1.0, 1.0, 0.5],
+            ]
+        ]
+    )
     valid = torch.ones(1, 7, dtype=torch.bool)
     feats, cell, mask = cylindrical_point_features(pts, valid, grid)
     assert mask.tolist() == [[False] * 6 + [True]]
@@ -179,8 +197,9 @@ def test_cylinder_sparse_forward_on_cpu_rolls_with_yaw():
     from bevpr.models.lidar.cylinder_sparse import CylinderSparseEncoder
 
     torch.manual_seed(0)
-    enc = CylinderSparseEncoder(num_rings=R, num_sectors=S, bev_range=RANGE, z_range=Z, num_heights=H,
-                                channels=(8, 8, 16, 16), out_channels=12).eval()
+    enc = CylinderSparseEncoder(
+        num_rings=R, num_sectors=S, bev_range=RANGE, z_range=Z, num_heights=H, channels=(8, 8, 16, 16), out_channels=12
+    ).eval()
     rho, th, z, i = polar_cloud(2, 400, seed=2)
     k = 5
     valid = torch.ones(2, 400, dtype=torch.bool)
@@ -200,8 +219,9 @@ def test_cylinder_sparse_forward_on_cpu_rolls_with_yaw():
 def test_cylinder_sparse_refuses_cpu_training_with_a_clear_message():
     from bevpr.models.lidar.cylinder_sparse import CylinderSparseEncoder
 
-    enc = CylinderSparseEncoder(num_rings=R, num_sectors=S, bev_range=RANGE, z_range=Z, num_heights=H,
-                                channels=(8, 8, 16), out_channels=8)
+    enc = CylinderSparseEncoder(
+        num_rings=R, num_sectors=S, bev_range=RANGE, z_range=Z, num_heights=H, channels=(8, 8, 16), out_channels=8
+    )
     rho, th, z, i = polar_cloud(1, 50)
     with pytest.raises(RuntimeError, match="cannot be trained on CPU") as err:
         enc.train()(to_points(rho, th, z, i))

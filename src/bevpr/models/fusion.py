@@ -62,10 +62,14 @@ class MiddleFusion(nn.Module):
     ):
         super().__init__()
         if mode != "middle" or not needs_lidar:
-            raise ValueError(f"MiddleFusion is mode 'middle' with needs_lidar=true, got mode={mode!r}, needs_lidar={needs_lidar}")
+            raise ValueError(
+                f"MiddleFusion is mode 'middle' with needs_lidar=true, got mode={mode!r}, needs_lidar={needs_lidar}"
+            )
         enc_channels = int(lidar_encoder.out_channels)
         if lidar_channels is not None and int(lidar_channels) != enc_channels:
-            raise ValueError(f"fusion.lidar_channels={lidar_channels} but the LiDAR encoder outputs {enc_channels} channels")
+            raise ValueError(
+                f"fusion.lidar_channels={lidar_channels} but the LiDAR encoder outputs {enc_channels} channels"
+            )
         self.lidar = lidar_encoder
         self.visual_channels = int(visual_channels)
         self.lidar_channels = enc_channels
@@ -148,12 +152,16 @@ class LateFusion(nn.Module):
     ):
         super().__init__()
         if mode != "late" or not needs_lidar:
-            raise ValueError(f"LateFusion is mode 'late' with needs_lidar=true, got mode={mode!r}, needs_lidar={needs_lidar}")
+            raise ValueError(
+                f"LateFusion is mode 'late' with needs_lidar=true, got mode={mode!r}, needs_lidar={needs_lidar}"
+            )
         self.visual_dim = int(visual_dim)
         self.branch_dim = int(branch_dim)
         self.out_channels = self.visual_dim if out_channels is None else int(out_channels)
         self.visual_proj = (
-            nn.Identity() if self.visual_dim == self.branch_dim else nn.Linear(self.visual_dim, self.branch_dim, bias=False)
+            nn.Identity()
+            if self.visual_dim == self.branch_dim
+            else nn.Linear(self.visual_dim, self.branch_dim, bias=False)
         )
         ri = dict(range_image or {})
         ri["out_dim"] = self.branch_dim
@@ -171,7 +179,9 @@ class LateFusion(nn.Module):
 
     def forward(self, descriptor: torch.Tensor, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         if descriptor.ndim != 2 or descriptor.shape[1] != self.visual_dim:
-            raise ValueError(f"LateFusion expects a (B, {self.visual_dim}) panorama descriptor, got {tuple(descriptor.shape)}")
+            raise ValueError(
+                f"LateFusion expects a (B, {self.visual_dim}) panorama descriptor, got {tuple(descriptor.shape)}"
+            )
         visual = F.normalize(self.visual_proj(descriptor), dim=1)
         lidar = F.normalize(self.lidar_descriptor(batch), dim=1)
         fused = torch.cat([visual, lidar], dim=1) / math.sqrt(2.0)  # unit norm: both halves are unit vectors

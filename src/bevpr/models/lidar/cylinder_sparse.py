@@ -132,10 +132,12 @@ class CylinderSparseEncoder(nn.Module):
         layers += [spconv.SubMConv3d(c_in, c0, 3, padding=1, bias=False, indice_key="subm0"), *bn_relu(c0)]
         layers += [spconv.SubMConv3d(c0, c1, 3, padding=1, bias=False, indice_key="subm0"), *bn_relu(c1)]
         # halve the height axis only: rings and sectors keep the visual grid's resolution
-        layers += [spconv.SparseConv3d(c1, c2, 3, stride=(2, 1, 1), padding=1, bias=False, indice_key="down"),
-                   *bn_relu(c2)]
+        layers += [
+            spconv.SparseConv3d(c1, c2, 3, stride=(2, 1, 1), padding=1, bias=False, indice_key="down"),
+            *bn_relu(c2),
+        ]
         c = c2
-        for i, cn in enumerate(rest):
+        for cn in rest:
             layers += [spconv.SubMConv3d(c, cn, 3, padding=1, bias=False, indice_key="subm1"), *bn_relu(cn)]
             c = cn
         self.sparse = spconv.SparseSequential(*layers)
@@ -143,7 +145,9 @@ class CylinderSparseEncoder(nn.Module):
         # each 3x3x3 layer widens the receptive field by one sector
         self.seam_pad = 2 + 1 + len(rest)
         if self.seam_pad >= num_sectors:
-            raise ValueError(f"CylinderSparseEncoder: {num_sectors} sectors are too few for a seam pad of {self.seam_pad}")
+            raise ValueError(
+                f"CylinderSparseEncoder: {num_sectors} sectors are too few for a seam pad of {self.seam_pad}"
+            )
         self.out_heights = num_heights // 2
         self.compress = polar_block(c * self.out_heights, self.out_channels, kernel_size=1)
         self.block = polar_block(self.out_channels, self.out_channels)
@@ -179,12 +183,7 @@ class CylinderSparseEncoder(nn.Module):
         return features, indices, [H, R, S + 2 * p]
 
     def forward(self, points: torch.Tensor, points_valid: torch.Tensor | None = None) -> torch.Tensor:
-        if (
-            self.training
-            and torch.is_grad_enabled()
-            and points.device.type == "cpu"
-            and not self.allow_cpu_training
-        ):
+        if self.training and torch.is_grad_enabled() and points.device.type == "cpu" and not self.allow_cpu_training:
             raise RuntimeError(CPU_TRAINING_REFUSED)
         B = points.shape[0]
         R, S, p = self.num_rings, self.num_sectors, self.seam_pad

@@ -66,8 +66,13 @@ def range_image(
     is_nearest = (r_flat == nearest[pix]) & (pix != dump)
     pix_n = torch.where(is_nearest, pix, torch.full_like(pix, dump))
     vals = torch.stack(
-        [r_flat / max_range, xyz[..., 2].reshape(-1) * z_scale, intensity.reshape(-1) * intensity_scale,
-         torch.ones_like(r_flat)], dim=1
+        [
+            r_flat / max_range,
+            xyz[..., 2].reshape(-1) * z_scale,
+            intensity.reshape(-1) * intensity_scale,
+            torch.ones_like(r_flat),
+        ],
+        dim=1,
     )
     img = vals.new_zeros(dump + 1, vals.shape[1])
     img = img.scatter_reduce(0, pix_n.unsqueeze(1).expand(-1, vals.shape[1]), vals, "amax", include_self=False)
@@ -110,8 +115,17 @@ class RangeImageEncoder(nn.Module):
         self.out_dim = int(out_dim)
 
     def image(self, points, points_valid=None, origin=None) -> torch.Tensor:
-        return range_image(points, points_valid, self.rows, self.cols, self.fov_deg, self.max_range, origin,
-                           self.z_scale, self.intensity_scale)
+        return range_image(
+            points,
+            points_valid,
+            self.rows,
+            self.cols,
+            self.fov_deg,
+            self.max_range,
+            origin,
+            self.z_scale,
+            self.intensity_scale,
+        )
 
     def forward(self, points, points_valid=None, origin=None) -> torch.Tensor:
         return F.normalize(self.pool(self.cnn(self.image(points, points_valid, origin))), dim=1)
