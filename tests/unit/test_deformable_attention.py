@@ -131,3 +131,17 @@ def test_implementations_agree_at_scale():
         atol=1e-5,
         rtol=1e-5,
     )
+
+
+def test_far_outside_locations_read_zero_with_zero_gradient():
+    g = torch.Generator().manual_seed(6)
+    value = torch.randn(1, 6 * 4 + 3 * 2, 2, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    far = torch.tensor([-5.0, -0.6, 1.6, 9.0], dtype=torch.float64)
+    loc = torch.stack(torch.meshgrid(far, far, indexing="ij"), -1).view(1, 16, 1, 1, 1, 2)
+    loc = loc.expand(1, 16, 2, 2, 1, 2).clone().requires_grad_(True)
+    w = torch.ones(1, 16, 2, 2, 1, dtype=torch.float64)
+    for msda in IMPLEMENTATIONS:
+        out = msda(value, SHAPES, loc, w)
+        assert torch.all(out == 0)
+        out.sum().backward()
+        assert torch.all(loc.grad == 0) and torch.all(value.grad == 0)

@@ -24,6 +24,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+_PAD = 2  # zero border of the value maps in the embedding-bag formulation
+
 
 def _shapes_as_list(spatial_shapes: torch.Tensor | list | tuple) -> list[tuple[int, int]]:
     if isinstance(spatial_shapes, torch.Tensor):
@@ -73,33 +75,38 @@ def multi_scale_deformable_attention(
     shapes = _check(value, spatial_shapes, sampling_locations, attention_weights)
     bs, num_keys, heads, ch = value.shape
     _, nq, _, levels, points, _ = sampling_locations.shape
-    # embedding table: row (b * heads + m) * num_keys + key
-    table = value.permute(0, 2, 1, 3).reshape(bs * heads * num_keys, ch)
-    index_dtype = torch.int32 if table.shape[0] < 2**31 else torch.int64
-    dev = value.device
-    base = (torch.arange(bs, device=dev)[:, None, None] * heads + torch.arange(heads, device=dev)) * num_keys
-    base = base[..., None]  # (bs, 1, heads, 1)
-    index = torch.empty(bs, nq, heads, levels, points, 4, dtype=index_dtype, device=dev)
-    weight = torch.empty(bs, nq, heads, levels, points, 4, dtype=value.dtype, device=dev)
-    start = 0
-    for level, (h, w) in enumerate(shapes):
-        px = sampling_locations[:, :, :, level, :, 0] * w - 0.5  # (bs, nq, heads, points)
-        py = sampling_locations[:, :, :, level, :, 1] * h - 0.5
-        x0f, y0f = px.floor(), py.floor()
-        fx, fy = px - x0f, py - y0f
-        x0, y0 = x0f.to(torch.int64), y0f.to(torch.int64)
-        aw = attention_weights[:, :, :, level]
-        tap = 0
-        for dy, wy in ((0, 1.0 - fy), (1, fy)):
-            yi = y0 + dy
-            y_in = (yi >= 0) & (yi < h)
-            for dx, wx in ((0, 1.0 - fx), (1, fx)):
-                xi = x0 + dx
-                inside = y_in & (xi >= 0) & (xi < w)
-                index[:, :, :, level, :, tap] = torch.where(inside, yi * w + xi, 0) + (base + start)
-                weight[:, :, :, level, :, tap] = aw * wx * wy * inside
-                tap += 1
-        start += h * w
+    # Embedding table of the value maps, each zero-padded by PAD pixels on every side, so that every
+    # tap of a clamped location is a row of the table and taps outside the map read zeros (no masks).
+    # Row: (b * heads + m) * keys_padded + start_l + (y + PAD) * (W_l + 2 PAD) + (x + PAD).
+    padded = []
+    for v_l, (h, w) in zip(value.split([h * w for h, w in shapes], dim=1), shapes):
+        v_l = v_l.view(bs, h, w, heads, ch).permute(0, 3, 4, 1, 2)  # (bs, heads, ch, h, w)
+        padded.append(F.pad(v_l, (_PAD, _PAD, _PAD, _PAD)).flatten(3))  # (bs, heads, ch, hp * wp)
+    table = torch.cat(padded, dim=-1).transpose(-1, -2)  # (bs, heads, keys_padded, ch)
+    keys_padded = table.shape[2]
+    table = table.reshape(bs * heads * keys_padded, ch)
+    idt = torch.int32 if table.shape[0] < 2**31 else torch.int64
+    dev, dt = value.device, value.dtype
+    hw = torch.tensor(shapes, device=dev)
+    wp = hw[:, 1] + 2 * _PAD  # padded widths (levels,)
+    sizes = (hw[:, 0] + 2 * _PAD) * wp
+    H_f, W_f = hw[:, 0].to(dt)[:, None], hw[:, 1].to(dt)[:, None]  # (levels, 1)
+    # continuous pixel coordinates (align_corners=False): x * W - 0.5, clamped to [-1.5, W + 0.5]: a
+    # location beyond it has both taps outside the map (result and gradient 0), as after the clamp
+    px = (sampling_locations[..., 0] * W_f - 0.5).clamp_(min=-1.5).minimum(W_f + 0.5)  # (bs, nq, heads, L, P)
+    py = (sampling_locations[..., 1] * H_f - 0.5).clamp_(min=-1.5).minimum(H_f + 0.5)
+    x0, y0 = px.floor(), py.floor()
+    fx, fy = px - x0, py - y0
+    gx = 1.0 - fx
+    wy1 = attention_weights * fy
+    wy0 = attention_weights - wy1
+    weight = torch.stack([wy0 * gx, wy0 * fx, wy1 * gx, wy1 * fx], dim=-1)  # taps 00, 01, 10, 11
+    base = torch.arange(bs, device=dev)[:, None] * heads + torch.arange(heads, device=dev)  # (bs, heads)
+    base = (base * keys_padded)[:, None, :, None, None]  # (bs, 1, heads, 1, 1)
+    start = (torch.cumsum(sizes, 0) - sizes + _PAD * wp + _PAD)[:, None]  # (levels, 1): pixel (0, 0)
+    corner = (y0 * wp[:, None].to(dt) + x0).to(idt) + (start + base).to(idt)
+    taps = torch.stack([torch.zeros_like(wp), torch.ones_like(wp), wp, wp + 1], -1)[:, None, :].to(idt)
+    index = corner.unsqueeze(-1) + taps  # (bs, nq, heads, levels, points, 4)
     out = F.embedding_bag(
         index.view(bs * nq * heads, levels * points * 4),
         table,
