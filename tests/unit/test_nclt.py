@@ -10,11 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from tests.fixtures.images import bright_centroid  # noqa: E402
-from tests.fixtures.nclt_raw import write_nclt_raw  # noqa: E402
+from tests.fixtures.nclt_raw import make_cfg, write_nclt_raw  # noqa: E402
 
 from bevpr.data import nclt  # noqa: E402
 from bevpr.data.format import read_dataset  # noqa: E402
@@ -22,26 +21,7 @@ from bevpr.data.raw_utils import CalibrationMismatchError, RawDataError  # noqa:
 from bevpr.geometry.camera import project_points  # noqa: E402
 from bevpr.geometry.transforms import euler_to_matrix, quat_to_matrix, yaw_of_quat  # noqa: E402
 
-CONF = Path(__file__).resolve().parents[2] / "conf" / "data" / "nclt.yaml"
 SESSIONS = ("2012-02-04", "2012-03-17")
-
-
-def make_cfg(raw: Path, out: Path, **convert):
-    cfg = OmegaConf.load(CONF)
-    cfg.root = str(out)
-    cfg.raw_root = str(raw)
-    cfg.image_size = [16, 21]
-    cfg.regions = {
-        "test": {"center": [0.0, 1.0], "radius": 5.0, "buffer": 2.0},
-        "val": {"center": [16.0, 1.0], "radius": 3.0, "buffer": 2.0},
-    }
-    cfg.convert.crop = [2, 6, 28, 28]  # upright fixture image is 32 wide x 40 tall
-    cfg.convert.u2d_name = "U2D_Cam{cam}_40X32.txt"
-    cfg.convert.image_ext = ".png"
-    cfg.convert.scan_max_range = None
-    for k, v in convert.items():
-        cfg.convert[k] = v
-    return cfg
 
 
 @pytest.fixture(scope="module")

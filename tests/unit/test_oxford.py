@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from tests.fixtures.images import bright_centroid  # noqa: E402
-from tests.fixtures.oxford_raw import BACKGROUND_RGB, CAMERAS, E0, N0, mosaic, vehicle_pose, write_oxford_raw  # noqa: E402
+from tests.fixtures.oxford_raw import BACKGROUND_RGB, CAMERAS, E0, N0, make_cfg, mosaic, vehicle_pose, write_oxford_raw  # noqa: E402
 
 from bevpr.data import oxford  # noqa: E402
 from bevpr.data.format import read_dataset  # noqa: E402
@@ -22,27 +22,8 @@ from bevpr.data.raw_utils import CalibrationMismatchError, RawDataError, interpo
 from bevpr.geometry.camera import project_points  # noqa: E402
 from bevpr.geometry.transforms import matrix_to_quat, quat_to_matrix, yaw_of_quat  # noqa: E402
 
-CONF = Path(__file__).resolve().parents[2] / "conf" / "data" / "oxford.yaml"
 SESSIONS = ("2019-01-11-13-24-51", "2019-01-15-13-06-37")
 F = np.diag([1.0, -1.0, -1.0, 1.0])
-
-
-def make_cfg(raw: Path, out: Path, sessions=SESSIONS):
-    cfg = OmegaConf.load(CONF)
-    cfg.root, cfg.raw_root, cfg.sessions = str(out), str(raw), list(sessions)
-    cfg.image_size = [10, 20]
-    for name, c in CAMERAS.items():
-        W, H = c[5]
-        cfg.convert.cameras[name].raw_size = [W, H]
-        cfg.convert.cameras[name].crop = [0, 4, 32, 16] if name == "stereo_centre" else [0, 6, 24, 12]
-    # the fixture drives east from the test centre at 1 m per frame
-    cfg.regions = {
-        "test": {"center": [N0, E0], "radius": 2.5, "buffer": 2.0},
-        "val": {"center": [N0, E0 + 7.0], "radius": 1.5, "buffer": 1.0},
-    }
-    cfg.convert.image_ext = ".png"
-    cfg.convert.scan_max_range = None
-    return cfg
 
 
 @pytest.fixture(scope="module")
