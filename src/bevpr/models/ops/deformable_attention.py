@@ -90,13 +90,14 @@ def multi_scale_deformable_attention(
     hw = torch.tensor(shapes, device=dev)
     wp = hw[:, 1] + 2 * _PAD  # padded widths (levels,)
     sizes = (hw[:, 0] + 2 * _PAD) * wp
-    H_f, W_f = hw[:, 0].to(dt)[:, None], hw[:, 1].to(dt)[:, None]  # (levels, 1)
+    wh = hw.flip(-1).to(dt)[:, None, :]  # (levels, 1, 2) as (W, H)
     # continuous pixel coordinates (align_corners=False): x * W - 0.5, clamped to [-1.5, W + 0.5]: a
     # location beyond it has both taps outside the map (result and gradient 0), as after the clamp
-    px = (sampling_locations[..., 0] * W_f - 0.5).clamp_(min=-1.5).minimum(W_f + 0.5)  # (bs, nq, heads, L, P)
-    py = (sampling_locations[..., 1] * H_f - 0.5).clamp_(min=-1.5).minimum(H_f + 0.5)
-    x0, y0 = px.floor(), py.floor()
-    fx, fy = px - x0, py - y0
+    pxy = torch.addcmul(torch.full_like(wh, -0.5), sampling_locations, wh)  # (bs, nq, heads, L, P, 2)
+    pxy = torch.minimum(pxy.clamp_(min=-1.5), wh + 0.5)
+    xy0 = pxy.floor()
+    frac = pxy - xy0
+    fx, fy = frac.unbind(-1)
     gx = 1.0 - fx
     wy1 = attention_weights * fy
     wy0 = attention_weights - wy1
@@ -104,7 +105,8 @@ def multi_scale_deformable_attention(
     base = torch.arange(bs, device=dev)[:, None] * heads + torch.arange(heads, device=dev)  # (bs, heads)
     base = (base * keys_padded)[:, None, :, None, None]  # (bs, 1, heads, 1, 1)
     start = (torch.cumsum(sizes, 0) - sizes + _PAD * wp + _PAD)[:, None]  # (levels, 1): pixel (0, 0)
-    corner = (y0 * wp[:, None].to(dt) + x0).to(idt) + (start + base).to(idt)
+    xy0 = xy0.to(idt)
+    corner = torch.addcmul(xy0[..., 0], xy0[..., 1], wp[:, None].to(idt)) + (start + base).to(idt)
     taps = torch.stack([torch.zeros_like(wp), torch.ones_like(wp), wp, wp + 1], -1)[:, None, :].to(idt)
     index = corner.unsqueeze(-1) + taps  # (bs, nq, heads, levels, points, 4)
     out = F.embedding_bag(
