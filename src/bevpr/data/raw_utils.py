@@ -364,6 +364,7 @@ def convert_session(
     strict: bool = False,
     initializer=None,
     initargs=(),
+    with_scan: bool = True,
 ) -> Path:
     """Write one session of a raw conversion: resumable, atomic per frame, skips counted.
 
@@ -386,12 +387,12 @@ def convert_session(
     writer = SessionWriter(root, name, calib, image_ext=image_ext)
     jobs = []
     for fid, f in enumerate(frames):
-        if reuse and writer.has_frame(fid, with_scan=True):
+        if reuse and writer.has_frame(fid, with_scan=with_scan):
             continue
         job = dict(f["job"])
         job["frame_id"] = fid
         job["out_images"] = {c: str(writer.dir / writer.image_relpath(c, fid)) for c in calib.camera_names}
-        job["out_scan"] = str(writer.dir / writer.scan_relpath(fid))
+        job["out_scan"] = str(writer.dir / writer.scan_relpath(fid)) if with_scan else None
         jobs.append(job)
     results = {}
     for res in run_frame_jobs(job_fn, jobs, workers, initializer, initargs):
@@ -406,7 +407,7 @@ def convert_session(
         report.count(name, "written" if res is not None else "resumed")
         report.count(name, f["region"])
         writer.add_frame(
-            fid, int(f["timestamp_us"]), f["position"], f["quaternion"], str(f["region"]), images=None, has_scan=True
+            fid, int(f["timestamp_us"]), f["position"], f["quaternion"], str(f["region"]), images=None, has_scan=with_scan
         )
     if not writer.records:
         raise RawDataError(f"{sdir}: no frame of session {name} could be converted (see the skip report)")
