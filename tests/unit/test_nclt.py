@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from tests.fixtures.images import bright_centroid  # noqa: E402
@@ -227,3 +228,62 @@ def test_conversion_resumes_and_skips_written_frames(tmp_path):
     root3 = nclt.prepare_nclt(cfg, {})
     assert "already complete" in " ".join(json.loads((root3 / "conversion_report.json").read_text())["notes"])
     assert len(read_dataset(root3)[s]) == 4
+
+
+@pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])
+def test_prepare_entry_point(tmp_path, workers):
+    """`python -m bevpr.prepare data=nclt ...` as composed by Hydra (workers=2: a spawned process pool,
+    slow on 2 cores because each worker imports torch)."""
+    from hydra import compose, initialize_config_dir
+
+    from bevpr.prepare import run_prepare
+
+    fx = write_nclt_raw(tmp_path / "raw", sessions=("2012-02-04",), n_frames=4)
+    conf_dir = str(Path(__file__).resolve().parents[2] / "conf")
+    overrides = [
+        "data=nclt",
+        f"data.raw_root={fx.raw}",
+        f"data.root={tmp_path / 'out'}",
+        "data.sessions=[2012-02-04]",
+        "data.image_size=[16,21]",
+        "data.regions.val.center=[16.0,1.0]",
+        "data.convert.crop=[2,6,28,28]",
+        "data.convert.u2d_name='U2D_Cam{cam}_40X32.txt'",
+        f"options.workers={workers}",
+    ]
+    with initialize_config_dir(config_dir=conf_dir, version_base="1.3"):
+        cfg = compose(config_name="prepare", overrides=overrides)
+        root = run_prepare(cfg)
+    sess = read_dataset(root)["2012-02-04"]
+    assert len(sess) == 4 and sess.calibration.camera_names == [f"Cam{c}" for c in range(1, 6)]
+    assert sess.load_images(0)[0].shape == (16, 21, 3)
+
+
+@pytest.mark.parametrize("name", ["nclt", "oxford"])
+def test_data_configs_compose_with_train(name):
+    from hydra import compose, initialize_config_dir
+
+    conf_dir = str(Path(__file__).resolve().parents[2] / "conf")
+    with initialize_config_dir(config_dir=conf_dir, version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[f"data={name}"])
+    d = OmegaConf.to_container(cfg.data, resolve=True)
+    assert d["train_sessions"] == d["sessions"] and d["bev_range"] == 70.0
+    assert d["val"]["database"] == d["test"]["database"] == d["sessions"][0]
+    assert d["prepare"]["_target_"] == f"bevpr.data.{name}.prepare_{name}"
+
+
+def test_auto_validation_centre_is_inside_the_training_area():
+    from bevpr.data.raw_utils import RegionSpec, assign_regions, auto_val_center
+
+    t = np.linspace(0, 1, 2000)
+    xy = np.c_[1000 * t, 100 * np.sin(6 * t)]  # a 1 km route starting at the test centre
+    spec = RegionSpec((0.0, 0.0), 220.0, 50.0, None, 75.0, 50.0)
+    spec.val_center = auto_val_center(xy, spec)
+    assert np.hypot(*spec.val_center) >= 220 + 50 + 75 + 50
+    reg = assign_regions(xy, spec)
+    assert (reg == "val").sum() > 100 and (reg == "train").sum() > 100 and (reg == "test").sum() > 100
+    d_test = np.hypot(xy[:, 0], xy[:, 1])
+    assert np.all(d_test[reg == "val"] > 270) and np.all(reg[d_test < 220] == "test")
+    # every val frame is more than the val buffer away from every train frame
+    v, tr = xy[reg == "val"], xy[reg == "train"]
+    assert np.min(np.linalg.norm(v[:, None] - tr[None], axis=2)) >= 50 - 1.0
