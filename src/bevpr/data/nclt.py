@@ -64,6 +64,7 @@ from bevpr.data.raw_utils import (
     match_nearest,
     read_numeric_csv,
     require_file,
+    se3_from_xyz_rpy_batch,
     subsample_by_distance,
 )
 from bevpr.geometry.camera import rotate_cw_camera_transform, rotate_intrinsics_cw
@@ -141,8 +142,7 @@ def ned_poses_to_map(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     T_map_body = F T_ned_nbody F with F = diag(1, -1, -1): position (x, -y, -z), yaw = -heading.
     """
-    T = np.stack([se3_from_xyz_rpy(*row) for row in values]) if len(values) else np.zeros((0, 4, 4))
-    T = flip_pose(T)
+    T = flip_pose(se3_from_xyz_rpy_batch(values))
     return T[:, :3, 3].copy(), matrix_to_quat(T[:, :3, :3])
 
 

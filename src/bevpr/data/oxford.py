@@ -65,6 +65,7 @@ from bevpr.data.raw_utils import (
     interpolate_poses,
     match_nearest,
     require_file,
+    se3_from_xyz_rpy_batch,
     subsample_by_distance,
 )
 from bevpr.geometry.transforms import matrix_to_quat, quat_to_matrix, se3_from_xyz_rpy, se3_inverse
@@ -220,11 +221,10 @@ def read_ins(path: str | os.PathLike, good_status: Sequence[str] | None = ("INS_
 def ins_to_map(values: np.ndarray, T_vehicle_ins: np.ndarray, origin_ne: Sequence[float]):
     """INS rows (M, 6) northing, easting, down, roll, pitch, yaw -> body poses in our map frame:
     positions (M, 3), quaternions (M, 4). ``origin_ne`` = (northing, easting) of the map origin."""
-    T_ins_vehicle = se3_inverse(T_vehicle_ins)
-    out = np.empty((len(values), 4, 4))
-    for i, (n, e, d, r, p, y) in enumerate(values):
-        out[i] = se3_from_xyz_rpy(n - origin_ne[0], e - origin_ne[1], d, r, p, y) @ T_ins_vehicle
-    out = F_FLIP @ out @ F_FLIP
+    v = np.array(values, dtype=np.float64).reshape(-1, 6)
+    v[:, 0] -= origin_ne[0]
+    v[:, 1] -= origin_ne[1]
+    out = F_FLIP @ se3_from_xyz_rpy_batch(v) @ se3_inverse(T_vehicle_ins) @ F_FLIP
     return out[:, :3, 3].copy(), matrix_to_quat(out[:, :3, :3])
 
 

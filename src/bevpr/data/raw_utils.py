@@ -34,6 +34,28 @@ F_FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
 local NED world (x north, y east, z down) into (x north, y west, z up). It is its own inverse."""
 
 
+def se3_from_xyz_rpy_batch(v: np.ndarray) -> np.ndarray:
+    """(M, 6) x, y, z, roll, pitch, yaw (radians) -> (M, 4, 4) with R = Rz(yaw) Ry(pitch) Rx(roll)
+    (vectorized :func:`bevpr.geometry.transforms.se3_from_xyz_rpy`)."""
+    v = np.asarray(v, dtype=np.float64).reshape(-1, 6)
+    cr, sr = np.cos(v[:, 3]), np.sin(v[:, 3])
+    cp, sp = np.cos(v[:, 4]), np.sin(v[:, 4])
+    cy, sy = np.cos(v[:, 5]), np.sin(v[:, 5])
+    T = np.zeros((len(v), 4, 4))
+    T[:, 0, 0] = cy * cp
+    T[:, 0, 1] = cy * sp * sr - sy * cr
+    T[:, 0, 2] = cy * sp * cr + sy * sr
+    T[:, 1, 0] = sy * cp
+    T[:, 1, 1] = sy * sp * sr + cy * cr
+    T[:, 1, 2] = sy * sp * cr - cy * sr
+    T[:, 2, 0] = -sp
+    T[:, 2, 1] = cp * sr
+    T[:, 2, 2] = cp * cr
+    T[:, :3, 3] = v[:, :3]
+    T[:, 3, 3] = 1.0
+    return T
+
+
 def flip_pose(T: np.ndarray) -> np.ndarray:
     """A pose T_nedworld_nedbody (..., 4, 4) of z-down frames -> T_map_body of z-up frames (F T F)."""
     return F_FLIP @ T @ F_FLIP
@@ -407,7 +429,13 @@ def convert_session(
         report.count(name, "written" if res is not None else "resumed")
         report.count(name, f["region"])
         writer.add_frame(
-            fid, int(f["timestamp_us"]), f["position"], f["quaternion"], str(f["region"]), images=None, has_scan=with_scan
+            fid,
+            int(f["timestamp_us"]),
+            f["position"],
+            f["quaternion"],
+            str(f["region"]),
+            images=None,
+            has_scan=with_scan,
         )
     if not writer.records:
         raise RawDataError(f"{sdir}: no frame of session {name} could be converted (see the skip report)")
