@@ -15,7 +15,7 @@ num_heads: 4
 num_points: 2                     # sampling points per head and anchor
 num_layers: 2
 ffn_channels: null                # null: 2 x out_channels
-self_attention: true              # deformable self-attention over the BEV in every layer
+self_attention: false             # deformable self-attention over the BEV in every layer (costs ~ a cross-attention)
 self_attention_points: 4
 dropout: 0.0
 rebatch: true                     # per-view gathering of visible queries (false: all queries x all views)

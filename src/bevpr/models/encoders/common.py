@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import torch
+import torch.nn.functional as F
 
 from bevpr.data import keys
 from bevpr.geometry.camera import project_points
@@ -84,3 +85,31 @@ def rebatch_visible(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     order = torch.sort((~mask).to(torch.uint8), dim=-1, stable=True).indices[:, :length]
     keep = torch.arange(length, device=mask.device)[None, :] < counts[:, None]
     return order, keep
+
+
+def view_average_plan(seen: torch.Tensor, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """How to average rebatched per-view rows back onto the N points (mean over the views that see each).
+
+    Args:
+        seen: (B, V, N) bool, view v sees point n of sample b.
+        index: (B * V, L) the rebatched point indices (:func:`rebatch_visible`, or all points); every
+            seen point of a row must appear in it, each index at most once per row.
+    Returns:
+        rows (B * N, V) long into the flattened rebatched rows (B * V * L) and weights (B * N, V):
+        1 / (number of views seeing the point) where seen, else 0 (min count 1). Use with
+        :func:`average_over_views`.
+    """
+    B, V, N = seen.shape
+    L = index.shape[1]
+    slot = torch.zeros(B * V, N, dtype=torch.long, device=seen.device)
+    slot.scatter_(1, index, torch.arange(B * V * L, device=seen.device).view(B * V, L))
+    count = seen.sum(1, keepdim=True).clamp(min=1)
+    weight = seen / count
+    return slot.view(B, V, N).transpose(1, 2).reshape(B * N, V), weight.transpose(1, 2).reshape(B * N, V)
+
+
+def average_over_views(rows: torch.Tensor, plan: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """(B * V * L, C) rebatched rows -> (B * N, C) weighted sums (one fused ``embedding_bag``; an
+    ``index_add_`` scatter is about ten times slower on CPU)."""
+    index, weight = plan
+    return F.embedding_bag(index, rows, per_sample_weights=weight.to(rows.dtype), mode="sum")

@@ -19,9 +19,17 @@ from collections.abc import Mapping, Sequence
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from bevpr.geometry.camera import pixels_to_unit
-from bevpr.models.encoders.common import check_bev_inputs, pillar_points, project_to_views, rebatch_visible
+from bevpr.models.encoders.common import (
+    average_over_views,
+    check_bev_inputs,
+    pillar_points,
+    project_to_views,
+    rebatch_visible,
+    view_average_plan,
+)
 from bevpr.models.ops.deformable_attention import multi_scale_deformable_attention
 
 
@@ -38,13 +46,13 @@ def _direction_bias(heads: int, groups: int, points: int) -> torch.Tensor:
 class _Views:
     """Per-forward geometry shared by all layers: which queries each view sees and where."""
 
-    def __init__(self, ref, anchor_valid, index, keep, flat_index, count, feat_hw):
+    def __init__(self, ref, anchor_valid, index, keep, flat_index, plan, feat_hw):
         self.ref = ref  # (BV, L, N_h, 2) unit coordinates of the anchors' projections
         self.anchor_valid = anchor_valid  # (BV, L, N_h) bool (False on padding)
         self.index = index  # (BV, L) query index in [0, Q)
         self.keep = keep  # (BV, L) bool, False on padding
         self.flat_index = flat_index  # (BV, L) index into B * Q
-        self.count = count  # (B, Q) views seeing >= 1 anchor, min 1
+        self.plan = plan  # view_average_plan: mean over the views that see >= 1 anchor
         self.feat_hw = feat_hw  # (h, w)
 
 
@@ -84,13 +92,12 @@ class SpatialCrossAttention(nn.Module):
     def forward(self, query_pos: torch.Tensor, value: torch.Tensor, views: _Views) -> torch.Tensor:
         """query_pos (B, Q, C) queries + positions; value (BV, h*w, heads, C/heads) -> (B, Q, C)."""
         B, Q, C = query_pos.shape
-        q_sel = query_pos.reshape(B * Q, C)[views.flat_index]  # (BV, L, C)
+        q_sel = F.embedding(views.flat_index, query_pos.reshape(B * Q, C))  # (BV, L, C) gather
         loc, weights = self.locations_and_weights(q_sel, views)
         out = multi_scale_deformable_attention(
             value, [views.feat_hw], loc.unsqueeze(3), weights.unsqueeze(3)
         )  # (BV, L, C); exactly 0 on padding (all weights 0)
-        slots = out.new_zeros(B * Q, C).index_add_(0, views.flat_index.reshape(-1), out.reshape(-1, C))
-        slots = slots.view(B, Q, C) / views.count[..., None].to(out.dtype)
+        slots = average_over_views(out.reshape(-1, C), views.plan).view(B, Q, C)
         return self.output_proj(slots)
 
 
@@ -190,7 +197,7 @@ class DeformableBEVEncoder(nn.Module):
         num_points: int = 2,
         num_layers: int = 2,
         ffn_channels: int | None = None,
-        self_attention: bool = True,
+        self_attention: bool = False,
         self_attention_points: int = 4,
         dropout: float = 0.0,
         rebatch: bool = True,
@@ -234,7 +241,6 @@ class DeformableBEVEncoder(nn.Module):
         ref, valid = self.reference_points(batch, image_hw, dtype)
         B, V, Q, A = valid.shape
         seen = valid.any(-1)  # (B, V, Q): the view sees >= 1 anchor of the query
-        count = seen.sum(1).clamp(min=1)  # (B, Q)
         if self.rebatch:
             index, keep = rebatch_visible(seen.view(B * V, Q))  # per sample and view
         else:
@@ -244,7 +250,8 @@ class DeformableBEVEncoder(nn.Module):
         valid_sel = torch.gather(valid.view(B * V, Q, A), 1, index[..., None].expand(-1, -1, A)) & keep[..., None]
         flat = index + (torch.arange(B * V, device=index.device) // V * Q)[:, None]
         L = index.shape[1]
-        return _Views(ref_sel.view(B * V, L, A, 2), valid_sel, index, keep, flat, count, feat_hw)
+        plan = view_average_plan(seen, index)
+        return _Views(ref_sel.view(B * V, L, A, 2), valid_sel, index, keep, flat, plan, feat_hw)
 
     def _value(self, features: torch.Tensor) -> torch.Tensor:
         B, V, Cin, h, w = features.shape

@@ -16,7 +16,14 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from bevpr.geometry.camera import pixels_to_grid
-from bevpr.models.encoders.common import check_bev_inputs, pillar_points, project_to_views, rebatch_visible
+from bevpr.models.encoders.common import (
+    average_over_views,
+    check_bev_inputs,
+    pillar_points,
+    project_to_views,
+    rebatch_visible,
+    view_average_plan,
+)
 
 
 class VanillaBEVEncoder(nn.Module):
@@ -90,17 +97,15 @@ class VanillaBEVEncoder(nn.Module):
         B, V, C, h, w = features.shape
         N = self.voxels.shape[0]
         uv, valid = project_to_views(self.voxels, batch, image_hw, features.dtype)  # (B,V,N,2), (B,V,N)
-        index, keep = rebatch_visible(valid.view(B * V, N))  # (BV, L)
+        index, _ = rebatch_visible(valid.view(B * V, N))  # (BV, L); padding rows get weight 0 below
         uv_sel = torch.gather(uv.view(B * V, N, 2), 1, index[..., None].expand(-1, -1, 2))
         grid = pixels_to_grid(uv_sel, image_hw).unsqueeze(1)  # (BV, 1, L, 2)
         samples = F.grid_sample(
             features.reshape(B * V, C, h, w), grid, mode="bilinear", padding_mode="zeros", align_corners=False
         )  # (BV, C, 1, L)
-        samples = samples.squeeze(2).transpose(1, 2) * keep[..., None].to(samples.dtype)  # (BV, L, C)
-        flat = index + (torch.arange(B * V, device=index.device) // V * N)[:, None]  # into B * N
-        acc = samples.new_zeros(B * N, C).index_add_(0, flat.reshape(-1), samples.reshape(-1, C))
-        count = valid.sum(1).clamp(min=1).to(acc.dtype).view(B * N, 1)
-        volume = (acc / count).view(B, self.num_heights, self.grid_size, self.grid_size, C)
+        samples = samples.squeeze(2).transpose(1, 2).reshape(B * V * index.shape[1], C)  # (BV * L, C)
+        acc = average_over_views(samples, view_average_plan(valid, index))  # (B * N, C)
+        volume = acc.view(B, self.num_heights, self.grid_size, self.grid_size, C)
         return volume.permute(0, 4, 1, 2, 3)
 
     def forward(self, features: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
