@@ -105,7 +105,7 @@ def check_dataset(
             scale_s = max(1.0, float(np.ceil(160 / min(c.height for c in cams))))
         else:
             scale_s = float(scale)
-        r = radius if radius is not None else (0 if scale_s > 1 else 1)
+        r = radius if radius is not None else (1 if scale_s == 1 or scale_s >= 3 else 0)
         picks = np.unique(np.linspace(0, len(sess) - 1, num=min(frames, len(sess))).round().astype(int))
         per_cam = {c.name: [] for c in cams}
         written = []
