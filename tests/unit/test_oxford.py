@@ -30,7 +30,7 @@ F = np.diag([1.0, -1.0, -1.0, 1.0])
 def converted(tmp_path_factory):
     d = tmp_path_factory.mktemp("oxford")
     fx = write_oxford_raw(d / "raw")
-    return fx, oxford.prepare_oxford(make_cfg(fx.raw, d / "out"), {})
+    return fx, oxford.prepare_oxford(make_cfg(fx.raw, d / "out"), {"preview": True})
 
 
 # --------------------------------------------------------------------------------------------- readers
@@ -158,6 +158,7 @@ def test_frames_poses_and_regions(converted):
     ds = read_dataset(root)
     man = json.loads((Path(root) / "dataset.json").read_text())
     assert man["map_origin_utm"] == [N0, E0]
+    assert len(list((Path(root) / "preview").rglob("*.png"))) == 2  # options.preview: one overlay per session
     for si, s in enumerate(SESSIONS):
         sess = ds[s]
         assert len(sess) == 10

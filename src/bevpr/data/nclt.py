@@ -460,6 +460,10 @@ def prepare_nclt(data_cfg, options=None, **_) -> Path:
     report.write(root)
     log.info("NCLT conversion finished at %s\n%s", root, report.summary())
     print(f"NCLT conversion report ({root}):\n{report.summary()}")
+    if opts.get("preview"):  # options.preview=true: LiDAR-on-image overlays of one frame per session
+        from bevpr.data.calibration_check import check_dataset
+
+        check_dataset(root, root / "preview", frames=1)
     return root
 
 

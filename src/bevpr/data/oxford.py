@@ -484,4 +484,8 @@ def prepare_oxford(data_cfg, options=None, **_) -> Path:
     report.write(root)
     log.info("Oxford conversion finished at %s\n%s", root, report.summary())
     print(f"Oxford conversion report ({root}):\n{report.summary()}")
+    if opts.get("preview"):  # options.preview=true: LiDAR-on-image overlays of one frame per session
+        from bevpr.data.calibration_check import check_dataset
+
+        check_dataset(root, root / "preview", frames=1)
     return root
