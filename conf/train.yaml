@@ -63,4 +63,4 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [ckpt_path, hydra.run.dir]
+        exclude_keys: [ckpt_path, data.root, paths.root, paths.output_dir, hydra.run.dir]

@@ -5,9 +5,17 @@ checkpoint:
   filename: best
   monitor: val/R@1
   mode: max
-  save_last: true
+  save_last: false
   save_top_k: 1
   auto_insert_metric_name: false
+last:   # last.ckpt after every epoch (ckpt_path=last resumes from it)
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  every_n_epochs: 1
+  enable_version_counter: false
 recall:
   _target_: bevpr.evaluation.callbacks.RecallCallback
   n_values: [1, 5, 10, 25]

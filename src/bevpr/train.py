@@ -83,7 +83,7 @@ def run_training(cfg: DictConfig) -> dict:
     if cfg.get("test_after_fit", True):
         best = None
         for cb in callbacks:
-            if isinstance(cb, L.pytorch.callbacks.ModelCheckpoint) and cb.best_model_path:
+            if isinstance(cb, L.pytorch.callbacks.ModelCheckpoint) and cb.monitor and cb.best_model_path:
                 best = cb.best_model_path
         res = trainer.test(module, datamodule=datamodule, ckpt_path=best or None, weights_only=False)
         if res:

@@ -137,9 +137,10 @@ class PlaceRecognitionModule(L.LightningModule):
 
     # ----------------------------------------------------------------- exact resume
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        checkpoint["rng_states"] = {
+        name, key, pos, has_gauss, gauss = np.random.get_state()
+        checkpoint["rng_states"] = {  # plain types and tensors only: loadable with weights_only=True
             "torch": torch.get_rng_state(),
-            "numpy": np.random.get_state(),
+            "numpy": [str(name), torch.from_numpy(key.astype(np.int64)), int(pos), int(has_gauss), float(gauss)],
             "python": random.getstate(),
         }
 
@@ -147,5 +148,6 @@ class PlaceRecognitionModule(L.LightningModule):
         st = checkpoint.get("rng_states")
         if st:
             torch.set_rng_state(st["torch"])
-            np.random.set_state(st["numpy"])
+            name, key, pos, has_gauss, gauss = st["numpy"]
+            np.random.set_state((name, key.numpy().astype(np.uint32), pos, has_gauss, gauss))
             random.setstate(st["python"])
