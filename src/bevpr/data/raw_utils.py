@@ -439,4 +439,8 @@ def convert_session(
         )
     if not writer.records:
         raise RawDataError(f"{sdir}: no frame of session {name} could be converted (see the skip report)")
+    present = {r.region for r in writer.records}
+    for region in ("train", "val", "test"):
+        if region not in present:
+            report.notes.append(f"WARNING: session {name} has no '{region}' frames (check the region settings)")
     return writer.finalize()
