@@ -7,7 +7,7 @@ num_sectors: ${model.num_sectors}
 bev_range: ${data.bev_range}        # radius of the polar disc, metres (same as the visual BEV)
 z_range: ${data.z_range}            # body-frame heights kept, metres
 num_heights: 8                      # height bins before height compression
-point_channels: [32, 64]            # per-point MLP widths
+point_channels: [16, 32]            # per-point MLP widths (the last is the per-cell feature size)
 out_channels: ${model.bev_channels} # 128 LiDAR + 128 visual channels in the paper
 num_blocks: 2                       # 3x3 polar conv blocks after height compression
 intensity_scale: ${oc.select:data.intensity_scale,1.0}

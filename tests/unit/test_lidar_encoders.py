@@ -240,3 +240,23 @@ def test_cylinder_sparse_without_spconv_raises_import_error(monkeypatch):
     assert not cs.spconv_available()
     with pytest.raises(ImportError, match=r"lidar=cylinder_sparse needs spconv"):
         cs.CylinderSparseEncoder(num_rings=R, num_sectors=S, bev_range=RANGE, z_range=Z, num_heights=H)
+
+
+def test_pillar_compact_scatter_equals_the_dense_reference():
+    """The encoder's occupied-only scatter == per-point MLP on every point + dense scatter-max."""
+    from bevpr.models.lidar.cylindrical import scatter_mean_cells
+
+    enc = pillars()
+    pts = to_points(*polar_cloud(2, 200, seed=7))
+    valid = torch.rand(2, 200, generator=torch.Generator().manual_seed(0)) > 0.25
+    grid = enc.grid
+    with torch.no_grad():
+        got = enc.scatter(pts, valid)
+        feats, cell, mask = cylindrical_point_features(pts, valid, grid)
+        mean, _ = scatter_mean_cells(feats[..., 3:6], cell, mask, grid.num_cells)
+        cell_mean = torch.gather(mean, 1, cell.unsqueeze(-1).expand(-1, -1, 3))
+        x = enc.point_mlp(torch.cat([feats, feats[..., 3:6] - cell_mean], -1))
+        pooled, count = scatter_max_cells(x, cell, mask, grid.num_cells)
+        ref = torch.cat([pooled, torch.log1p(count).unsqueeze(-1)], -1)  # (B, N, C + 1)
+        ref = ref.permute(0, 2, 1).reshape(2, enc.cell_channels, H, R, S)
+    torch.testing.assert_close(got, ref, atol=1e-5, rtol=1e-5)

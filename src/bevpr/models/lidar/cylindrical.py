@@ -152,3 +152,34 @@ def scatter_mean_cells(
     count = vals.new_zeros(dump + 1).index_add(0, flat, mask.reshape(-1).to(vals.dtype))
     mean = total / count.clamp(min=1.0).unsqueeze(1)
     return mean[:dump].reshape(B, num_cells, C), count[:dump].reshape(B, num_cells)
+
+
+def occupied_cells(cell: torch.Tensor, mask: torch.Tensor, num_cells: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The occupied cells of a batch, for compact (occupied-only) scatters.
+
+    Args:
+        cell: (B, P) long flat cell index within one sample; mask: (B, P) bool.
+    Returns:
+        occupied (N,) long: sorted flat indices b * num_cells + cell of the cells holding >= 1 point;
+        inverse (M,) long: for each masked-in point, in ``mask``'s row-major order (the order of
+        ``values[mask]``), its row in ``occupied``.
+    """
+    flat = (cell + torch.arange(cell.shape[0], device=cell.device).unsqueeze(1) * num_cells)[mask]
+    occupied, inverse = torch.unique(flat, sorted=True, return_inverse=True)
+    return occupied, inverse
+
+
+def scatter_max_compact(values: torch.Tensor, inverse: torch.Tensor, num_occupied: int) -> torch.Tensor:
+    """(M, C) point values -> (num_occupied, C) max per occupied cell (every row receives >= 1 point)."""
+    C = values.shape[1]
+    out = values.new_zeros(num_occupied, C)
+    return out.scatter_reduce(0, inverse.unsqueeze(1).expand(-1, C), values, reduce="amax", include_self=False)
+
+
+def to_dense_channels_first(
+    rows: torch.Tensor, occupied: torch.Tensor, batch_size: int, num_cells: int
+) -> torch.Tensor:
+    """Occupied-cell rows (N, C) at flat indices ``occupied`` -> dense (B, C, num_cells), 0 elsewhere."""
+    dense = rows.new_zeros(batch_size, rows.shape[1], num_cells)
+    dense[occupied // num_cells, :, occupied % num_cells] = rows
+    return dense

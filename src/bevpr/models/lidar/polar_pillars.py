@@ -20,8 +20,9 @@ from bevpr.models.lidar.cylindrical import (
     POINT_FEATURES,
     cylindrical_point_features,
     make_grid,
-    scatter_max_cells,
-    scatter_mean_cells,
+    occupied_cells,
+    scatter_max_compact,
+    to_dense_channels_first,
 )
 
 
@@ -60,7 +61,7 @@ class PolarPillarsEncoder(nn.Module):
         bev_range: float = 32.0,
         z_range=(0.0, 8.0),
         num_heights: int = 8,
-        point_channels=(32, 64),
+        point_channels=(16, 32),
         out_channels: int = 128,
         num_blocks: int = 2,
         intensity_scale: float = 1.0,
@@ -86,23 +87,28 @@ class PolarPillarsEncoder(nn.Module):
     def scatter(self, points: torch.Tensor, points_valid: torch.Tensor | None = None) -> torch.Tensor:
         """The parameter-light part: points -> per-cell features (B, C_cell, H, R, S), 0 where empty.
 
+        Only the valid points go through the MLP, and only the occupied cells are reduced (a compact
+        scatter-max over ``torch.unique`` cell ids), then written channels-first into the dense grid.
         Equivariant: rolling sectors of the output == rotating the cloud by whole sectors (tested).
         """
         grid = self.grid
-        feats, cell, mask = cylindrical_point_features(points, points_valid, grid, self.intensity_scale)
-        offsets = feats[..., 3:6]  # ring, sector, height offsets within the cell
-        mean, _ = scatter_mean_cells(offsets, cell, mask, grid.num_cells)
-        cell_mean = torch.gather(mean, 1, cell.unsqueeze(-1).expand(-1, -1, 3))
-        x = torch.cat([feats, (offsets - cell_mean) * mask.unsqueeze(-1)], dim=-1)
-        x = self.point_mlp(x)
-        pooled, count = scatter_max_cells(x, cell, mask, grid.num_cells)  # (B, N, C), (B, N)
-        pooled = torch.cat([pooled, torch.log1p(count).unsqueeze(-1)], dim=-1)
         B = points.shape[0]
         H, R, S = grid.num_heights, grid.num_rings, grid.num_sectors
-        return pooled.reshape(B, H, R, S, -1).permute(0, 4, 1, 2, 3).contiguous()
+        feats, cell, mask = cylindrical_point_features(points, points_valid, grid, self.intensity_scale)
+        occupied, inverse = occupied_cells(cell, mask, grid.num_cells)
+        f = feats[mask]  # (M, F)
+        n = occupied.numel()
+        count = f.new_zeros(n).index_add(0, inverse, torch.ones_like(f[:, 0]))
+        offsets = f[:, 3:6]  # ring, sector, height offsets within the cell
+        mean = f.new_zeros(n, 3).index_add(0, inverse, offsets) / count.clamp(min=1.0).unsqueeze(1)
+        x = self.point_mlp(torch.cat([f, offsets - mean[inverse]], dim=1))  # (M, C)
+        pooled = scatter_max_compact(x, inverse, n)
+        rows = torch.cat([pooled, torch.log1p(count).unsqueeze(1)], dim=1)  # (N, C + 1)
+        dense = to_dense_channels_first(rows, occupied, B, grid.num_cells)  # (B, C + 1, H * R * S)
+        return dense.view(B, self.cell_channels, H, R, S)
 
     def forward(self, points: torch.Tensor, points_valid: torch.Tensor | None = None) -> torch.Tensor:
         cells = self.scatter(points, points_valid)  # (B, C, H, R, S)
         B, C, H, R, S = cells.shape
-        bev = self.compress(cells.reshape(B, C * H, R, S))  # height compression
+        bev = self.compress(cells.view(B, C * H, R, S))  # height compression
         return self.blocks(bev)
