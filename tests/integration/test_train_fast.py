@@ -111,3 +111,11 @@ def test_multirun_one_folder_per_run(data_root, tmp_path):
     runs = sorted((tmp_path / "multirun").glob("*/*"))
     runs = [p for p in runs if p.is_dir()]
     assert len(runs) == 2 and all((p / "checkpoints" / "last.ckpt").is_file() for p in runs), runs
+
+
+def test_bev_model_trains_with_yaw_loss_and_reports_yaw_error(data_root, tmp_path):
+    out = tmp_path / "bev"
+    m = run_training(_cfg(data_root, out, "encoder=vanilla", "model.bev_channels=16", "trainer.max_epochs=1",
+                          "test_after_fit=false", "trainer.limit_train_batches=4"))
+    assert "val/yaw_err_p50" in m or "val/yaw_err_all_p50" in m
+    assert _scalars(out, "train/yaw_loss")[-1][1] > 0
