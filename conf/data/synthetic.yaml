@@ -27,7 +27,7 @@ world:
   region_blocks: null     # blocks per region along x, e.g. {train: 3, val: 1, test: 1} (default) / {2, 1, 1} (tiny)
   buffer_length: null     # metres of buffer between regions (default 30, tiny 20)
   frame_spacing: null     # metres between frames at nominal speed (default 1.0, tiny 2.0)
-  chunk_length: 40.0      # metres; heading reversal is decided per chunk of the route
+  chunk_length: 25.0      # metres; heading reversal is decided per chunk of the route
   max_lateral_offset: 1.0 # metres; clip of every session's lateral offset from the route
   road_width: 8.0
   sidewalk_width: 2.0
@@ -39,7 +39,7 @@ world:
   lidar:
     beams: 32
     vfov_deg: [-25.0, 15.0]
-    azimuth_resolution_deg: 1.0
+    azimuth_resolution_deg: null  # degrees (default 1.0, tiny 2.0)
     max_range: 60.0
     min_range: 1.0
     range_noise: 0.02     # metres (std)
@@ -57,6 +57,7 @@ world:
     query:
       reversed_fraction: 0.35
       lateral_offset_m: 0.9
+      yaw_wobble_deg: 4.0
       speed_variation: 0.3
       structure_change: 0.5
       season: autumn

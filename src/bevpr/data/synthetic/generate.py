@@ -31,7 +31,7 @@ from bevpr.data.format import (
     write_image,
     write_scan,
 )
-from bevpr.data.synthetic.render import Appearance, Textures, render_camera, render_lidar
+from bevpr.data.synthetic.render import Appearance, Textures, render_camera, render_lidar, shadow_raster
 from bevpr.data.synthetic.rigs import build_rig
 from bevpr.data.synthetic.scene import Scene
 from bevpr.data.synthetic.sessions import (
@@ -86,7 +86,7 @@ def synthetic_config(data_cfg: Mapping) -> dict:
         if key not in d:
             raise ValueError(f"config key 'data.{key}' is missing for data=synthetic")
     world = resolve_world_params(d.get("world") or {})
-    world["lidar"] = {**DEFAULT_LIDAR, **(world.get("lidar") or {})}
+    world["lidar"] = {**DEFAULT_LIDAR, **{k: v for k, v in (world.get("lidar") or {}).items() if v is not None}}
     world["sessions"] = session_specs(world)
     world.pop("extra_queries", None)
     return {
@@ -129,6 +129,7 @@ class SessionContext:
     appearance: Appearance
     T_body_cam_render: np.ndarray  # (V, 4, 4) perturbed extrinsics used for rendering
     time_offsets: np.ndarray  # (V,) seconds
+    textures: Textures  # world textures + this session's ground shadows
 
 
 @dataclass
@@ -155,9 +156,9 @@ def build_state(cfg: dict) -> WorldState:
         app = make_appearance(spec, rng)
         frng = np.random.default_rng([seed, name_seed(name), 2])
         T_render = perturbed_extrinsics(rig.extrinsics().astype(np.float64), spec["faults"], frng)
-        sessions[name] = SessionContext(
-            name, spec, traj, static, movers, app, T_render, camera_time_offsets(len(rig.cameras), spec["faults"])
-        )
+        tex = Textures(town.atlas, town.ground, shadow_raster(static, app.sun_dir, town.ground))
+        offsets = camera_time_offsets(len(rig.cameras), spec["faults"])
+        sessions[name] = SessionContext(name, spec, traj, static, movers, app, T_render, offsets, tex)
     return WorldState(cfg, town, Textures(town.atlas, town.ground), rig, sessions)
 
 
@@ -188,7 +189,7 @@ def render_frame(state: WorldState, session: str, i: int) -> tuple[dict[str, np.
             T_mb = T_map_body
         images[cam.name] = render_camera(
             scene,
-            state.textures,
+            ctx.textures,
             ctx.appearance,
             cam.K,
             T_mb @ ctx.T_body_cam_render[k],
@@ -198,7 +199,7 @@ def render_frame(state: WorldState, session: str, i: int) -> tuple[dict[str, np.
             gain=gain,
         )[0]
     T_bl = state.rig.T_body_lidar
-    pts = render_lidar(scene, state.textures, ctx.appearance, T_map_body @ T_bl, state.cfg["world"]["lidar"], rng)
+    pts = render_lidar(scene, ctx.textures, ctx.appearance, T_map_body @ T_bl, state.cfg["world"]["lidar"], rng)
     scan = np.concatenate([transform_points(T_bl, pts[:, :3].astype(np.float64)), pts[:, 3:]], axis=1).astype(
         np.float32
     )
@@ -246,9 +247,12 @@ def _work(task: tuple[str, list[int]]) -> list[dict]:
 
 
 def _progress(total: int, desc: str):
+    import sys
+
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, unit="frame", dynamic_ncols=True, mininterval=0.5)
+    interactive = sys.stderr.isatty()
+    return tqdm(total=total, desc=desc, unit="frame", dynamic_ncols=True, mininterval=0.5 if interactive else 15.0)
 
 
 def generate(cfg: dict, out: Path, workers: int = 1, chunk: int = 8) -> dict:

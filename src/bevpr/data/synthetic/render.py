@@ -76,10 +76,59 @@ class Appearance:
 
 @dataclass
 class Textures:
-    """World-level texture sources: the facade atlas and the ground raster."""
+    """Texture sources: the facade atlas, the ground raster and (per session, optional) a ground
+    shadow raster on the ground raster's grid (True: the sun is occluded)."""
 
     atlas: FacadeAtlas
     ground: GroundMap
+    shadow: np.ndarray | None = None
+
+    def shadowed(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(N,) bool: ground points (map frame, metres) in shadow."""
+        if self.shadow is None:
+            return np.zeros(len(x), dtype=bool)
+        g = self.ground
+        j = np.clip(np.floor((x - g.x0) / g.res).astype(np.int64), 0, self.shadow.shape[1] - 1)
+        i = np.clip(np.floor((y - g.y0) / g.res).astype(np.int64), 0, self.shadow.shape[0] - 1)
+        return self.shadow[i, j]
+
+
+def _surface_samples(scene: Scene) -> list[np.ndarray]:
+    """Per primitive, points (n, 3) on its surface whose ground shadows' convex hull is its shadow."""
+    out = []
+    b = scene.boxes
+    for lo, hi in zip(b.lo, b.hi):
+        out.append(np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]))
+    ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    ring = np.stack([np.cos(ang), np.sin(ang)], 1)
+    c = scene.cylinders
+    for cxy, r, z0, z1 in zip(c.cxy, c.r, c.z0, c.z1):
+        p = cxy[None] + r * ring
+        out.append(np.concatenate([np.c_[p, np.full(12, z0)], np.c_[p, np.full(12, z1)]]))
+    e = scene.ellipsoids
+    el = np.array([-0.6, 0.0, 0.6])
+    sph = np.concatenate([np.c_[np.cos(a) * ring, np.full(12, np.sin(a))] for a in el] + [np.array([[0, 0, 1], [0, 0, -1]])])
+    for cc, rr in zip(e.c, e.radii):
+        out.append(cc[None] + sph * rr[None])
+    return out
+
+
+def shadow_raster(scene: Scene, sun_dir: np.ndarray, ground: GroundMap) -> np.ndarray:
+    """Hard ground shadows (H, W) bool of every primitive for a sun direction (3,) (map frame),
+    on the grid of ``ground``: each primitive's surface samples are projected along the sun ray onto
+    z = 0 and the convex hull is filled (shadows on walls and roofs are not modelled)."""
+    import cv2
+
+    mask = np.zeros(ground.cls.shape, dtype=np.uint8)
+    if sun_dir[2] <= 0.05:
+        return mask.astype(bool)
+    shift = sun_dir[:2] / sun_dir[2]
+    for pts in _surface_samples(scene):
+        q = pts[:, :2] - pts[:, 2:3] * shift[None]
+        pix = np.stack([(q[:, 0] - ground.x0) / ground.res, (q[:, 1] - ground.y0) / ground.res], 1)
+        hull = cv2.convexHull(np.round(pix).astype(np.int32))
+        cv2.fillConvexPoly(mask, hull, 1)
+    return mask.astype(bool)
 
 
 def pixel_rays(K: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -214,6 +263,9 @@ def render_camera(
     col, _ = albedo(sc, tex, app, hits)
     sun = app.sun_dir
     lam = np.clip(hits.normal @ sun, 0.0, 1.0)
+    g = hits.kind == GROUND
+    if g.any() and tex.shadow is not None:
+        lam[g] = np.where(tex.shadowed(hits.point[g, 0], hits.point[g, 1]), 0.0, lam[g])
     light = app.ambient * (0.75 + 0.25 * hits.normal[:, 2]) + app.sun * lam
     shaded = col * light[:, None]
     fog = np.exp(-np.where(np.isfinite(hits.t), hits.t, 0.0) / app.fog_distance)[:, None]

@@ -166,7 +166,7 @@ def plan_trajectory(town: Town, spec: Mapping, world: Mapping, rng: np.random.Ge
     """Frames of one session (see module docstring)."""
     L = float(town.route_s[-1])
     spacing = float(world["frame_spacing"])
-    chunk_len = float(world.get("chunk_length", 40.0))
+    chunk_len = float(world.get("chunk_length", 25.0))
     n_chunks = max(1, int(round(L / chunk_len)))
     edges = np.linspace(0.0, L, n_chunks + 1)
     bounds = np.stack([edges[:-1], edges[1:]], axis=1)
@@ -179,7 +179,7 @@ def plan_trajectory(town: Town, spec: Mapping, world: Mapping, rng: np.random.Ge
         for r in np.unique(chunk_region):
             idx = np.flatnonzero(chunk_region == r)
             k = int(round(frac * len(idx)))
-            if r in ("val", "test") and k == 0 and frac >= 0.1:
+            if r in ("val", "test") and k == 0:
                 k = 1
             reverse[rng.permutation(idx)[:k]] = True
     lat_amp = float(spec["lateral_offset_m"])

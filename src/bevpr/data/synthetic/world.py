@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
@@ -45,6 +46,7 @@ SIZE_PRESETS: dict[str, dict] = {
         "region_blocks": {"train": 3, "val": 1, "test": 1},
         "buffer_length": 30.0,
         "frame_spacing": 1.0,
+        "lidar_azimuth_resolution_deg": 1.0,
     },
     "tiny": {
         "block": 18.0,
@@ -52,6 +54,7 @@ SIZE_PRESETS: dict[str, dict] = {
         "region_blocks": {"train": 2, "val": 1, "test": 1},
         "buffer_length": 20.0,
         "frame_spacing": 2.0,
+        "lidar_azimuth_resolution_deg": 2.0,
     },
 }
 
@@ -97,6 +100,11 @@ def resolve_world_params(world_cfg: dict) -> dict:
         if cfg.get(k) is None:
             cfg[k] = v
     cfg["size"] = size
+    lidar = dict(cfg.get("lidar") or {})
+    if lidar.get("azimuth_resolution_deg") is None:
+        lidar["azimuth_resolution_deg"] = cfg["lidar_azimuth_resolution_deg"]
+    cfg["lidar"] = lidar
+    cfg.pop("lidar_azimuth_resolution_deg", None)
     rb = dict(cfg["region_blocks"])
     for r in REGION_ORDER:
         if int(rb.get(r, 0)) < 1:
@@ -455,13 +463,13 @@ def _paint_ground(rng, roads, nodes, cells, xr, yr, half, sw, res) -> GroundMap:
                 o = k * 1.0
                 fill(nx + half + 0.5, nx + half + 3.0, ny + o - 0.25, ny + o + 0.25, G_CROSSWALK)
                 fill(nx + o - 0.25, nx + o + 0.25, ny + half + 0.5, ny + half + 3.0, G_CROSSWALK)
-    jj, ii = np.meshgrid(np.arange(W), np.arange(H))
-    x = xr[0] + (jj + 0.5) * res
-    y = yr[0] + (ii + 0.5) * res
     seed = int(rng.integers(1 << 30))
-    noise = (
-        0.55 * value_noise2(x, y, 3.0, seed)
-        + 0.25 * value_noise2(x, y, 0.7, seed + 1)
-        + 0.2 * hash01(jj, ii, seed=seed)
-    )
+    f = 4  # smooth noise on a 4x coarser grid, upsampled bilinearly; texel hash at full resolution
+    jc, ic = np.meshgrid(np.arange(W // f + 2), np.arange(H // f + 2))
+    xc, yc = xr[0] + jc * f * res, yr[0] + ic * f * res
+    smooth = 0.55 * value_noise2(xc, yc, 3.0, seed) + 0.25 * value_noise2(xc, yc, 0.7, seed + 1)
+    smooth = cv2.resize(smooth.astype(np.float32), (f * smooth.shape[1], f * smooth.shape[0]),
+                        interpolation=cv2.INTER_LINEAR)[:H, :W]
+    jj, ii = np.meshgrid(np.arange(W, dtype=np.int32), np.arange(H, dtype=np.int32))
+    noise = smooth + 0.2 * hash01(jj, ii, seed=seed)
     return GroundMap(cls=cls, noise=(noise * 255).astype(np.uint8), x0=xr[0], y0=yr[0], res=res)
