@@ -9,10 +9,16 @@ import torch
 
 from bevpr.models.ops.deformable_attention import (
     multi_scale_deformable_attention,
+    multi_scale_deformable_attention_embedding_bag,
     multi_scale_deformable_attention_grid_sample,
 )
 
-IMPLEMENTATIONS = [multi_scale_deformable_attention, multi_scale_deformable_attention_grid_sample]
+IMPLEMENTATIONS = [
+    multi_scale_deformable_attention,
+    multi_scale_deformable_attention_embedding_bag,
+    multi_scale_deformable_attention_grid_sample,
+]
+IDS = ["dispatch", "embedding_bag", "grid_sample"]
 
 SHAPES = [(6, 4), (3, 2)]  # mmcv's test fixture sizes
 
@@ -67,7 +73,7 @@ def _inputs(seed: int = 0, bs=2, nq=3, heads=2, ch=3, points=2, dtype=torch.floa
     return value, loc, weights
 
 
-@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=IDS)
 def test_forward_equals_reference_loop(msda):
     value, loc, weights = _inputs()
     shapes = torch.tensor(SHAPES, dtype=torch.long)
@@ -77,7 +83,7 @@ def test_forward_equals_reference_loop(msda):
     torch.testing.assert_close(fast, slow, rtol=1e-10, atol=1e-10)
 
 
-@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=IDS)
 def test_known_sample_pixel_centre_and_corner(msda):
     # a single 2x2 map: location of pixel (1, 0)'s centre is x = 1.5 / 2, y = 0.5 / 2
     value = torch.arange(4.0, dtype=torch.float64).view(1, 4, 1, 1)
@@ -91,7 +97,7 @@ def test_known_sample_pixel_centre_and_corner(msda):
     assert msda(value1, [(2, 2)], loc0, w).item() == pytest.approx(0.25)
 
 
-@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=IDS)
 def test_gradients_equal_reference_loop(msda):
     value, loc, weights = _inputs(seed=1, bs=1, nq=2)
     tensors_fast = [t.clone().requires_grad_(True) for t in (value, loc, weights)]
@@ -104,7 +110,7 @@ def test_gradients_equal_reference_loop(msda):
         torch.testing.assert_close(a.grad, b.grad, rtol=1e-9, atol=1e-9)
 
 
-@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=IDS)
 def test_gradcheck(msda):
     value, loc, weights = _inputs(seed=3, bs=1, nq=2, heads=2, ch=2, points=1)
     loc = loc.clamp(0.05, 0.95)
@@ -112,7 +118,7 @@ def test_gradcheck(msda):
     assert torch.autograd.gradcheck(lambda v, l, w: msda(v, SHAPES, l, w), args, eps=1e-6, atol=1e-5)
 
 
-@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=["embedding_bag", "grid_sample"])
+@pytest.mark.parametrize("msda", IMPLEMENTATIONS, ids=IDS)
 def test_shape_mismatch_is_refused(msda):
     value, loc, weights = _inputs()
     with pytest.raises(ValueError, match="keys"):
@@ -126,7 +132,7 @@ def test_implementations_agree_at_scale():
     loc = torch.rand(3, 50, 4, 2, 5, 2, generator=g) * 1.2 - 0.1
     w = torch.rand(3, 50, 4, 2, 5, generator=g)
     torch.testing.assert_close(
-        multi_scale_deformable_attention(value, shapes, loc, w),
+        multi_scale_deformable_attention_embedding_bag(value, shapes, loc, w),
         multi_scale_deformable_attention_grid_sample(value, shapes, loc, w),
         atol=1e-5,
         rtol=1e-5,

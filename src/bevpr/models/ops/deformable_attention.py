@@ -9,14 +9,15 @@ attention weights are used as given (callers normalize them, usually a softmax p
 over levels x points). Runs on CPU; no compiled extension is needed.
 
 Two implementations with identical results:
-- :func:`multi_scale_deformable_attention` (used by the models): each sampling point becomes its four
+- :func:`multi_scale_deformable_attention_embedding_bag`: each sampling point becomes its four
   bilinear taps, and one ``F.embedding_bag(mode="sum", per_sample_weights=...)`` per call gathers and
   sums the value rows of all taps of a (query, head) with weight = attention weight x bilinear
   coefficient (0 for taps outside the map). The (queries x points x channels) tensor of samples is
   never formed: memory is O(queries x heads x levels x points x 4) indices and weights (int32/float),
   and on CPU it runs about twice as fast as the ``grid_sample`` formulation.
-- :func:`multi_scale_deformable_attention_grid_sample`: mmcv's ``grid_sample`` formulation, kept as a
-  second reference for tests.
+- :func:`multi_scale_deformable_attention_grid_sample`: mmcv's ``grid_sample`` formulation.
+:func:`multi_scale_deformable_attention` (what the models call) picks the faster one: grid_sample when
+autograd records (its backward is faster on CPU), the embedding bag otherwise (inference).
 """
 
 from __future__ import annotations
@@ -52,6 +53,37 @@ def _check(value, spatial_shapes, sampling_locations, attention_weights) -> list
 
 
 def multi_scale_deformable_attention(
+    value: torch.Tensor,
+    spatial_shapes: torch.Tensor | list | tuple,
+    sampling_locations: torch.Tensor,
+    attention_weights: torch.Tensor,
+) -> torch.Tensor:
+    """Multi-scale deformable attention core with mmcv semantics (see the module docstring).
+
+    Args:
+        value: (bs, sum_l H_l * W_l, heads, C_h); levels concatenated in order, each flattened
+            row-major (index y * W_l + x).
+        spatial_shapes: (levels, 2) as (H_l, W_l); a long tensor or a list of pairs.
+        sampling_locations: (bs, queries, heads, levels, points, 2) as (x, y) in [0, 1].
+        attention_weights: (bs, queries, heads, levels, points), not normalized here.
+
+    Returns:
+        (bs, queries, heads * C_h).
+
+    Dispatch (same result): when autograd records (training), the ``grid_sample`` formulation,
+    whose backward is about 1.4x faster on CPU than the embedding bag's sort-based one; otherwise
+    (inference) the embedding-bag formulation, about 2x faster and without the per-point sample tensor.
+    """
+    if torch.is_grad_enabled() and (
+        value.requires_grad or sampling_locations.requires_grad or attention_weights.requires_grad
+    ):
+        return multi_scale_deformable_attention_grid_sample(
+            value, spatial_shapes, sampling_locations, attention_weights
+        )
+    return multi_scale_deformable_attention_embedding_bag(value, spatial_shapes, sampling_locations, attention_weights)
+
+
+def multi_scale_deformable_attention_embedding_bag(
     value: torch.Tensor,
     spatial_shapes: torch.Tensor | list | tuple,
     sampling_locations: torch.Tensor,
@@ -124,7 +156,7 @@ def multi_scale_deformable_attention_grid_sample(
     sampling_locations: torch.Tensor,
     attention_weights: torch.Tensor,
 ) -> torch.Tensor:
-    """Same result as :func:`multi_scale_deformable_attention`, by mmcv's ``grid_sample`` formulation.
+    """:func:`multi_scale_deformable_attention` by mmcv's ``grid_sample`` formulation.
 
     Args:
         value: (bs, sum_l H_l * W_l, heads, C_h); levels concatenated in order, each flattened
