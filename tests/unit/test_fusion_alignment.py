@@ -1,8 +1,9 @@
 """Image and LiDAR polar BEVs share one angular (and radial) convention.
 
 The authors' release has the two grids mirrored and 90 sectors apart (prior-code-notes 1.11). Here one
-tall bright pole at a known bearing and range is "seen" by a 4-camera rig (analytic ray casting of the
-same pole) and by a LiDAR (analytic ray casting again); the image polar BEV comes from the vanilla
+tall bright pole at a known bearing and range is "seen" by a 4-camera rig and by a LiDAR, both by
+analytic ray casting in this file and by the synthetic world's own renderers (``bevpr.data.synthetic``:
+default rig, camera and LiDAR ray casting, a red pole on the ground); the image polar BEV comes from the vanilla
 encoder's parameter-free sampling step (voxel projection, view averaging) followed by
 ``cartesian_to_polar``, the LiDAR polar BEV from the polar-pillars scatter step. Both must put the pole
 in the same sector, and the LiDAR cell must be the pole's (ring, sector).
@@ -140,3 +141,55 @@ def test_marked_cartesian_cell_and_a_lidar_point_share_the_polar_cell():
         # the bilinear polar sampling peaks at (or next to) the cell that contains the marked centre
         assert abs(ring_c - ring_l) <= 1
         assert min((sector_c - sector_l) % S, (sector_l - sector_c) % S) <= 1
+
+
+def synthetic_pole_views(sector: int, distance: float):
+    """The synthetic world's own renderers (camera and LiDAR ray casting, default rig): one red pole on
+    the ground plane, body at the map origin with yaw 0. Returns (camera batch with a 'redness' feature,
+    body-frame points)."""
+    from bevpr.data.synthetic.render import Appearance, Textures, render_camera, render_lidar
+    from bevpr.data.synthetic.rigs import build_rig
+    from bevpr.data.synthetic.scene import Mat, Scene, make_table
+    from bevpr.data.synthetic.textures import GroundMap
+
+    bearing = (sector + 0.5) * 2 * math.pi / S
+    centre = [distance * math.cos(bearing), distance * math.sin(bearing)]
+    pole = {"cxy": centre, "r": POLE_RADIUS, "z0": 0.0, "z1": POLE_TOP, "mat": Mat.PLAIN,
+            "color0": [1.0, 0.0, 0.0], "color1": [1.0, 0.0, 0.0]}  # fmt: skip
+    scene = Scene(make_table("boxes", []), make_table("cylinders", [pole]), make_table("ellipsoids", []), ground=True)
+    ground = GroundMap(np.zeros((4, 4), np.uint8), np.zeros((4, 4), np.uint8), -100.0, -100.0, 50.0)
+    tex = Textures(None, ground)
+    app = Appearance()
+    lidar_cfg = {"height": LIDAR_Z, "beams": 32, "vfov_deg": [-25.0, 15.0], "azimuth_resolution_deg": 0.5}
+    rig = build_rig("default", (H, W), lidar_cfg)
+    feats, Ks, Ts = [], [], []
+    for cam in rig.cameras:
+        rgb, _ = render_camera(scene, tex, app, cam.K, cam.T_body_cam, (H, W), None)
+        rgb = rgb.astype(np.float32) / 255.0
+        feats.append(np.clip(rgb[..., 0] - 0.5 * (rgb[..., 1] + rgb[..., 2]), 0.0, None))  # redness
+        Ks.append(cam.K)
+        Ts.append(cam.T_body_cam)
+    V = len(feats)
+    batch = {
+        "images": torch.zeros(1, V, 3, H, W),
+        "intrinsics": torch.tensor(np.stack(Ks), dtype=torch.float32)[None],
+        "T_body_cam": torch.tensor(np.stack(Ts), dtype=torch.float32)[None],
+        "image_valid": torch.ones(1, V, dtype=torch.bool),
+        "features": torch.tensor(np.stack(feats))[None, :, None],
+    }
+    T_bl = rig.T_body_lidar
+    pts = render_lidar(scene, tex, app, T_bl, lidar_cfg, None)  # LiDAR frame; body at the map origin
+    pts[:, :3] = pts[:, :3] @ T_bl[:3, :3].T + T_bl[:3, 3]
+    return batch, torch.tensor(pts, dtype=torch.float32)[None]
+
+
+@pytest.mark.parametrize("sector,distance", [(37, 20.8), (88, 15.0)])
+def test_synthetic_world_renderers_agree_with_the_lidar_grid(sector, distance):
+    batch, points = synthetic_pole_views(sector, distance)
+    assert batch["features"].max() > 0.1, "the red pole is visible in the rendered images"
+    img = image_polar_bev(batch)
+    occ = lidar_polar_occupancy(points)
+    r_l, s_l = divmod(int(torch.argmax(occ)), S)
+    assert s_l == sector and r_l in (int((distance - POLE_RADIUS) * R / RANGE), int(distance * R / RANGE))
+    assert int(torch.argmax(img[r_l])) == sector
+    assert img[r_l, sector] >= 0.5 * img.max()
