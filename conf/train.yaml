@@ -1,10 +1,11 @@
 # python -m bevpr.train [group=option ...] [key=value ...]      (multirun: -m backbone=tiny,resnet18 seed=1,2)
 # Groups (flat, DESIGN.md): data backbone encoder aggregator fusion lidar loss optimizer scheduler trainer
-# logger callbacks debug hydra/launcher. Default: the panorama-GeM baseline on the synthetic world, CPU.
+# logger callbacks debug hydra/launcher. Default: the paper's method (encoder=deformable aggregator=dft) on the
+# synthetic world, CPU; the panorama-GeM baseline is encoder=panorama.
 defaults:
   - data: synthetic
   - backbone: resnet18
-  - encoder: panorama
+  - encoder: deformable
   - aggregator: by_encoder_${encoder}   # gem for encoder=panorama, dft for the BEV encoders
   - fusion: none
   - optional lidar: polar_pillars       # used only by fusion=lidar

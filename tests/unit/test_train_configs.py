@@ -47,12 +47,14 @@ def test_every_group_option_composes(group, option):
         group == "debug"
 
 
-def test_defaults_are_the_panorama_gem_baseline():
+def test_defaults_are_the_deformable_dft_method():
     cfg = _resolve(_compose([]))
-    assert cfg["encoder"]["_target_"].endswith("PanoramaEncoder")
-    assert cfg["aggregator"]["_target_"].endswith("GeMHead")
+    assert cfg["encoder"]["_target_"].endswith("DeformableBEVEncoder")
+    assert cfg["aggregator"]["_target_"].endswith("DFTHead")
     assert cfg["trainer"]["accelerator"] == "cpu" and cfg["fusion"]["_target_"] is None
-    assert cfg["datamodule"]["panorama_size"] == cfg["encoder"]["panorama_size"]
+    pano = _resolve(_compose(["encoder=panorama"]))
+    assert pano["aggregator"]["_target_"].endswith("GeMHead")
+    assert pano["datamodule"]["panorama_size"] == pano["encoder"]["panorama_size"]
 
 
 def test_encoder_picks_its_aggregator():
