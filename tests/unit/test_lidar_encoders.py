@@ -260,3 +260,20 @@ def test_pillar_compact_scatter_equals_the_dense_reference():
         ref = torch.cat([pooled, torch.log1p(count).unsqueeze(-1)], -1)  # (B, N, C + 1)
         ref = ref.permute(0, 2, 1).reshape(2, enc.cell_channels, H, R, S)
     torch.testing.assert_close(got, ref, atol=1e-5, rtol=1e-5)
+
+
+@needs_spconv
+def test_cylinder_sparse_cuda_tensors_with_cpu_only_spconv_name_the_fix():
+    from bevpr.models.lidar import cylinder_sparse as cs
+
+    enc = cs.CylinderSparseEncoder(num_rings=R, num_sectors=S, bev_range=RANGE, z_range=Z, num_heights=H).eval()
+    enc._cpu_only = True
+
+    class FakeCuda(torch.Tensor):
+        @property
+        def is_cuda(self):
+            return True
+
+    pts = to_points(*polar_cloud(1, 20)).as_subclass(FakeCuda)
+    with pytest.raises(RuntimeError, match="pip install spconv-cu120"):
+        enc(pts)

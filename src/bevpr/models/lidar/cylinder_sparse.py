@@ -10,10 +10,12 @@ side of an extended sector axis (S + 2 * seam_pad), the 3D convolutions run on t
 cropped back to S sectors. With ``seam_pad`` >= the receptive radius of the 3D stack along sectors, this
 is exactly circular padding, so rotating the cloud by whole sectors rolls the output.
 
-Requires spconv 2.x (``pip install 'bevpr[sparse]'``, CPU build: forward only; for training install the
-CUDA build matching your torch, e.g. ``pip install spconv-cu120``). spconv's backward has no CPU kernel,
-so training this encoder on CPU is refused with a clear error at the first training forward; use
-``lidar=polar_pillars`` on CPU.
+Requires spconv 2.x. ``pip install 'bevpr[sparse]'`` (and ``.[dev]``) installs the CPU-only build
+(package ``spconv``): forward/inference only. To train, install the CUDA build matching your torch
+instead (``pip uninstall spconv && pip install spconv-cu120``; the two packages share the module name).
+spconv's backward has no CPU kernel, so training this encoder on CPU is refused with a clear error at
+the first training forward; use ``lidar=polar_pillars`` on CPU. CUDA tensors with the CPU-only build
+are refused with the fix in the message.
 """
 
 from __future__ import annotations
@@ -32,6 +34,11 @@ SPCONV_MISSING = (
     "`pip install 'bevpr[sparse]'` (CPU build, forward/inference only) or, to train on a GPU, the CUDA build "
     "matching your torch (e.g. `pip install spconv-cu120`); or use lidar=polar_pillars (pure PyTorch)."
 )
+CPU_ONLY_SPCONV = (
+    "lidar=cylinder_sparse got CUDA tensors but the installed spconv is the CPU-only build (package `spconv`). "
+    "Replace it with the CUDA build matching your torch: `pip uninstall spconv && pip install spconv-cu120` "
+    "(or spconv-cu118, ...)."
+)
 CPU_TRAINING_REFUSED = (
     "lidar=cylinder_sparse cannot be trained on CPU: spconv's backward pass has no CPU kernel (it needs CUDA). "
     "Train on a GPU (trainer.accelerator=gpu, with a CUDA build of spconv), or use lidar=polar_pillars on CPU. "
@@ -46,6 +53,14 @@ def spconv_available() -> bool:
     except Exception:  # ImportError, or a broken CUDA build raising at import
         return False
     return True
+
+
+def spconv_cpu_only() -> bool:
+    """True when the installed spconv is the CPU-only build (it cannot run on CUDA tensors)."""
+    try:
+        return bool(importlib.import_module("spconv.cppconstants").CPU_ONLY_BUILD)
+    except Exception:  # noqa: BLE001 - unknown layout: let spconv itself decide
+        return False
 
 
 def _import_spconv():
@@ -111,6 +126,7 @@ class CylinderSparseEncoder(nn.Module):
         super().__init__()
         spconv = _import_spconv()
         self._spconv = spconv
+        self._cpu_only = spconv_cpu_only()
         if num_heights < 2 or num_heights % 2:
             raise ValueError(f"CylinderSparseEncoder: num_heights must be even and >= 2, got {num_heights}")
         channels = [int(c) for c in channels]
@@ -185,6 +201,8 @@ class CylinderSparseEncoder(nn.Module):
     def forward(self, points: torch.Tensor, points_valid: torch.Tensor | None = None) -> torch.Tensor:
         if self.training and torch.is_grad_enabled() and points.device.type == "cpu" and not self.allow_cpu_training:
             raise RuntimeError(CPU_TRAINING_REFUSED)
+        if points.is_cuda and self._cpu_only:
+            raise RuntimeError(CPU_ONLY_SPCONV)
         B = points.shape[0]
         R, S, p = self.num_rings, self.num_sectors, self.seam_pad
         features, indices, shape = self.voxelize(points, points_valid)
