@@ -2,7 +2,7 @@
 _target_: lightning.pytorch.Trainer
 accelerator: cpu
 devices: 1
-max_epochs: 6
+max_epochs: 8
 precision: 32-true
 log_every_n_steps: 5
 num_sanity_val_steps: 0
