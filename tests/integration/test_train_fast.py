@@ -63,6 +63,10 @@ def test_fast_run_writes_everything_and_tensorboard_has_recall(data_root, tmp_pa
     header = (out / "test_queries.csv").read_text().splitlines()[0]
     assert header.startswith("query_id,session,frame_id,x,y,yaw,top_k_db_ids,top_k_dist_m,top_k_desc_dist")
     assert "test/R@1" in m and 0 <= m["test/R@1"] <= 1
+    from bevpr.reporting.table import collect, markdown
+
+    rows = collect([out])
+    assert len(rows) == 1 and rows[0]["backbone"] == "tiny" and "test/R@1" in markdown(rows)
     # the tiny model learns something: better than chance (1 positive among ~16 database places)
     assert m["val/R@5"] > 0.3
 
