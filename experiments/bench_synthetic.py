@@ -49,7 +49,7 @@ def main() -> None:
     if args.image_size:
         d["image_size"] = args.image_size
     cfg = synthetic_config(d)
-    t0, c0 = time.perf_counter(), time.process_time()
+    c0 = time.process_time()
     state = build_state(cfg)
     build_cpu = time.process_time() - c0
     out = {"size": args.size, "rig": args.rig, "image_size": cfg["image_size"], "build_cpu_s": round(build_cpu, 2),

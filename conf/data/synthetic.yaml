@@ -54,15 +54,16 @@ world:
       season: summer
       appearance: {brightness: 1.0, cast: [1.0, 1.0, 1.0], sun_azimuth_deg: 135.0, sun_elevation_deg: 50.0,
                    noise_sigma: 0.01}
-    query:
+    query:                # winter evening: low sun, haze, snow, bare trees; 35% driven the other way
       reversed_fraction: 0.35
       lateral_offset_m: 0.9
-      yaw_wobble_deg: 4.0
+      yaw_wobble_deg: 6.0
       speed_variation: 0.3
-      structure_change: 0.5
-      season: autumn
-      appearance: {brightness: 0.8, cast: [1.08, 0.97, 0.85], sun_azimuth_deg: 250.0, sun_elevation_deg: 25.0,
-                   ambient: 0.4, sun: 0.55, noise_sigma: 0.025, fog_distance: 80.0,
+      structure_change: 0.7
+      moving_cars: 16
+      season: winter
+      appearance: {brightness: 0.75, cast: [1.08, 0.97, 0.85], sun_azimuth_deg: 250.0, sun_elevation_deg: 18.0,
+                   ambient: 0.35, sun: 0.6, noise_sigma: 0.03, fog_distance: 70.0,
                    sky_top: [0.45, 0.5, 0.65], sky_horizon: [0.85, 0.78, 0.7]}
       faults: {rot_sigma_deg: 0.0, trans_sigma_m: 0.0, time_offset_s: 0.0}
 

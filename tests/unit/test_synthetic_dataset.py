@@ -21,7 +21,7 @@ CONF = str(Path(__file__).resolve().parents[2] / "conf")
 def compose_prepare(tmp_path, *overrides):
     with initialize_config_dir(CONF, version_base="1.3"):
         return compose("prepare", overrides=["data=synthetic", f"data.root={tmp_path}", "data.world.size=tiny",
-                                             "data.image_size=[24,48]", *overrides])
+                                             "data.image_size=[24,48]", "data.world.lidar.beams=16", *overrides])
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def test_prepared_dataset_reads_back(tiny):
         imgs = s.load_images(0)
         assert imgs[0].shape == (24, 48, 3)
         scan = s.load_scan(0)
-        assert scan.dtype == np.float32 and scan.shape[1] == 4 and len(scan) > 1000
+        assert scan.dtype == np.float32 and scan.shape[1] == 4 and len(scan) > 500
         # body frame: the ground (z = 0) is the lowest surface, within the range noise
         assert scan[:, 2].min() > -0.15 and np.median(np.abs(scan[:, 2])) < 5
         assert np.allclose(s.positions[:, 2], 0.0)

@@ -137,3 +137,15 @@ def test_faults_extrinsics_and_time_offset():
     xy, _ = tr.pose_at(i, 0.1)
     moved = np.linalg.norm(xy - tr.xy[i])
     assert moved == pytest.approx(tr.speed[i] * 0.1, rel=0.2)
+
+
+@pytest.mark.parametrize("rig,cams", [("nclt_like", 5), ("oxford_like", 4)])
+def test_other_rigs_render(rig, cams):
+    d = data_cfg(size="tiny")
+    d["rig"] = rig
+    d["image_size"] = [16, 32]
+    st = build_state(synthetic_config(d))
+    images, scan, rec = render_frame(st, "db", 3)
+    assert len(images) == cams and all(im.shape == (16, 32, 3) for im in images.values())
+    assert all(im.std() > 0 for im in images.values())  # not a blank view (e.g. a camera inside a car)
+    assert rec["region"] in ("train", "val", "test", "buffer")
