@@ -342,9 +342,11 @@ def main(argv=None) -> int:
             enc, batch, feats, pipe = _LAST[name]
             stem = args.out.with_suffix("")
             report["profiles"][name] = {
-                "deformable_bev": profile_stage(lambda: enc(feats, batch), Path(f"{stem}_{name}_deformable_bev.txt")),
+                "deformable_bev": profile_stage(
+                    lambda e=enc, f=feats, b=batch: e(f, b), Path(f"{stem}_{name}_deformable_bev.txt")
+                ),
                 "deformable_total": profile_stage(
-                    lambda: pipe.total(batch), Path(f"{stem}_{name}_deformable_total.txt")
+                    lambda p=pipe, b=batch: p.total(b), Path(f"{stem}_{name}_deformable_total.txt")
                 ),
             }
     args.out.parent.mkdir(parents=True, exist_ok=True)
