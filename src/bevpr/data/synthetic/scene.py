@@ -135,24 +135,6 @@ class Scene:
             out.append(t.select(keep))
         return Scene(*out, ground=self.ground)
 
-    def in_cone(self, origin: np.ndarray, axis_xy: np.ndarray, half_angle: float) -> Scene:
-        """Primitives whose bounding circle may intersect the horizontal cone of ``half_angle`` (rad)
-        around direction ``axis_xy`` (2,) from ``origin`` (3,). Conservative (never drops a visible one)."""
-        if half_angle >= np.pi / 2 - 1e-6:
-            return self
-        a = axis_xy / max(float(np.linalg.norm(axis_xy)), 1e-9)
-        out = []
-        for t in (self.boxes, self.cylinders, self.ellipsoids):
-            c, r = t.bounds_xy()
-            rel = c - origin[None, :2]
-            dist = np.linalg.norm(rel, axis=1)
-            cosang = (rel @ a) / np.maximum(dist, 1e-9)
-            ang = np.arccos(np.clip(cosang, -1.0, 1.0))
-            slack = np.arcsin(np.clip(r / np.maximum(dist, 1e-9), 0.0, 1.0))
-            keep = (dist <= r) | (ang - slack <= half_angle)
-            out.append(t.select(keep))
-        return Scene(*out, ground=self.ground)
-
 
 @dataclass
 class Hits:
