@@ -301,20 +301,21 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _group_keep(polar, origin, d, max_t, ground):
+def _group_keep(polar, origin, d, az, h, max_t, ground):
     """Per kind, indices of primitives that rays ``d`` (G, 3) from ``origin`` can hit (conservative):
     within the rays' azimuth sector and within their reach (ground-limited for downward rays).
-    ``polar``: per kind (azimuth, distance - radius, angular half-size, inside) of the primitives."""
-    h = np.hypot(d[:, 0], d[:, 1])
+    ``az`` / ``h``: the rays' azimuths and horizontal norms (G,). ``polar``: per kind (azimuth,
+    distance - radius, angular half-size, inside, top) of the primitives."""
+    hmax = float(h.max())
     reach = max_t
-    if ground and d[:, 2].max() < -1e-4:
-        reach = min(max_t, float(np.max(origin[2] / -d[:, 2])))
-    reach_xy = reach * float(h.max())
-    up = float(d[:, 2].min())
-    up_tan = up / max(float(h.max()), 1e-6) if up > 1e-3 else 0.0  # all rays rise at least this slope
+    dz = d[:, 2]
+    if ground and dz.max() < -1e-4:
+        reach = min(max_t, float(np.max(origin[2] / -dz)))
+    reach_xy = reach * hmax
+    up = float(dz.min())
+    up_tan = up / max(hmax, 1e-6) if up > 1e-3 else 0.0  # all rays rise at least this slope
     cone = h.min() > 0.2
     if cone:
-        az = np.arctan2(d[:, 1], d[:, 0])
         mid = float(np.arctan2(np.sin(az).sum(), np.cos(az).sum()))
         half = float(np.abs(_wrap(az - mid)).max()) + 1e-3
         cone = half < np.pi / 2
@@ -358,15 +359,27 @@ def cast_rays(
     ie = np.full(R, -1, np.int32)
     cap = np.zeros(R, bool)
     lim = float(max_t) if np.isfinite(max_t) else 1e6
+    # Work in group order, so that every group is a contiguous slice (views, no gathers).
+    perm = np.concatenate(groups) if len(groups) > 1 else None
+    dp = dirs[perm] if perm is not None else dirs
+    az_all = np.arctan2(dp[:, 1], dp[:, 0])
+    h_all = np.hypot(dp[:, 0], dp[:, 1])
+    start = 0
     for g in groups:
-        d = dirs[g]
-        kb, kc, ke = _group_keep(polar, origin, d, lim, scene.ground)
+        sl = slice(start, start + len(g))
+        start += len(g)
+        d = dp[sl]
+        kb, kc, ke = _group_keep(polar, origin, d, az_all[sl], h_all[sl], lim, scene.ground)
         t, i = intersect_boxes(origin, d, bx.lo[kb], bx.hi[kb])
-        tb[g], ib[g] = t, np.where(i >= 0, kb[np.maximum(i, 0)] if len(kb) else -1, -1)
+        tb[sl], ib[sl] = t, np.where(i >= 0, kb[np.maximum(i, 0)] if len(kb) else -1, -1)
         t, i, cp = intersect_cylinders(origin, d, cy.cxy[kc], cy.r[kc], cy.z0[kc], cy.z1[kc])
-        tc[g], ic[g], cap[g] = t, np.where(i >= 0, kc[np.maximum(i, 0)] if len(kc) else -1, -1), cp
+        tc[sl], ic[sl], cap[sl] = t, np.where(i >= 0, kc[np.maximum(i, 0)] if len(kc) else -1, -1), cp
         t, i = intersect_ellipsoids(origin, d, el.c[ke], el.radii[ke])
-        te[g], ie[g] = t, np.where(i >= 0, ke[np.maximum(i, 0)] if len(ke) else -1, -1)
+        te[sl], ie[sl] = t, np.where(i >= 0, ke[np.maximum(i, 0)] if len(ke) else -1, -1)
+    if perm is not None:  # back to the caller's ray order
+        inv = np.empty_like(perm)
+        inv[perm] = np.arange(len(perm))
+        tb, ib, tc, ic, cap, te, ie = (a[inv] for a in (tb, ib, tc, ic, cap, te, ie))
     if scene.ground:
         tg = np.where(dirs[:, 2] < -1e-6, -origin[2] / np.minimum(dirs[:, 2], -1e-6), INF).astype(np.float32)
         tg = np.where(tg > T_EPS, tg, INF)
