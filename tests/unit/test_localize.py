@@ -1,0 +1,224 @@
+"""bevpr.localize: checkpoint loading, map building, self-localization, heading sign, map io, refusals.
+
+A tiny vanilla-BEV model whose layers keep exact 90-degree equivariance (1x1 height compression,
+no refinement convs, DFT aggregation) is built from the composed train config and saved in the
+training module's checkpoint format; the map is built from the tiny synthetic world.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+import bevpr  # noqa: F401
+from bevpr.data.augment import rotate_body_frame
+from bevpr.data.synthetic import ensure_synthetic
+from bevpr.localize import (
+    CheckpointError,
+    LocalizationMap,
+    LocalizeError,
+    Localizer,
+    MapMismatchError,
+    errors,
+    load_checkpoint,
+    run_localization,
+    summarize,
+    wrap_to_pi,
+)
+
+CONF = str(Path(__file__).resolve().parents[2] / "conf")
+S = 32  # sectors: 90 deg = 8 sectors exactly
+TINY_WORLD = ["data.world.size=tiny", "data.image_size=[16,32]", "data.world.lidar.beams=8",
+              "data.world.lidar.azimuth_resolution_deg=6.0", "data.world.region_blocks={train:1,val:1,test:1}",
+              "data.world.buffer_length=10"]
+EQUIVARIANT_VANILLA = ["encoder=vanilla", "encoder.grid_size=16", "encoder.num_heights=4", "encoder.compress_kernel=1",
+                       "encoder.num_refine=0", "aggregator=dft", "aggregator.crop=8"]
+
+
+def train_cfg(data_root, *overrides):
+    over = ["backbone=tiny", "model.bev_channels=8", "model.num_rings=12", f"model.num_sectors={S}",
+            f"data.root={data_root}", f"paths.output_dir={data_root}/run", *TINY_WORLD, *overrides]
+    with initialize_config_dir(CONF, version_base="1.3"):
+        return compose("train", overrides=over)
+
+
+def save_checkpoint(cfg, path, seed=0):
+    """A checkpoint in the training module's format (what Lightning's ModelCheckpoint writes)."""
+    from bevpr.training.module import PlaceRecognitionModule
+
+    torch.manual_seed(seed)
+    module = PlaceRecognitionModule(cfg)
+    torch.save({"epoch": 0, "global_step": 0, "pytorch-lightning_version": "2", "state_dict": module.state_dict(),
+                "hyper_parameters": dict(module.hparams)}, path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def world(tmp_path_factory):
+    root = tmp_path_factory.getbasetemp() / "localize_world"
+    cfg = train_cfg(root)
+    return ensure_synthetic(cfg.data, workers=2)
+
+
+@pytest.fixture(scope="module")
+def ckpt(world, tmp_path_factory):
+    d = tmp_path_factory.mktemp("ckpt")
+    return save_checkpoint(train_cfg(world.parent, *EQUIVARIANT_VANILLA), d / "best.ckpt")
+
+
+@pytest.fixture(scope="module")
+def loc(ckpt, world):
+    lz = Localizer.from_checkpoint(ckpt)
+    lz.build_map(world, "db", region="test", polar="store", batch_size=8)
+    return lz
+
+
+# ------------------------------------------------------------------------------------------------ checkpoint
+def test_checkpoint_is_the_training_format(ckpt):
+    from bevpr.training.module import PlaceRecognitionModule
+
+    module = PlaceRecognitionModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
+    lz = Localizer.from_checkpoint(ckpt)
+    a, b = module.model.state_dict(), lz.model.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert not lz.model.training and lz.is_bev
+
+
+def test_checkpoint_errors_name_the_path_and_what_was_expected(tmp_path):
+    missing = tmp_path / "nope.ckpt"
+    with pytest.raises(CheckpointError, match=r"nope\.ckpt: no such file; expected a bevpr training checkpoint"):
+        Localizer.from_checkpoint(missing)
+    other = tmp_path / "other.ckpt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(CheckpointError, match=r"other\.ckpt: is not a bevpr checkpoint.*'hyper_parameters' -> 'cfg'"):
+        load_checkpoint(other)
+    text = tmp_path / "notes.ckpt"
+    text.write_text("hello")
+    with pytest.raises(CheckpointError, match=r"notes\.ckpt: cannot be read as a torch checkpoint"):
+        load_checkpoint(text)
+    with pytest.raises(CheckpointError, match="a folder without checkpoints/best.ckpt"):
+        load_checkpoint(tmp_path)
+
+
+# ------------------------------------------------------------------------------------------------ map
+def test_database_frames_localize_to_themselves(loc):
+    m = loc.map
+    n = int((loc.dataset(m.dataset_root, "db").split.sessions[0].regions == "test").sum())
+    assert n >= 6 and len(m) == n and m.descriptors.shape == (n, 64) and m.polar.dtype == np.float16
+    assert m.polar.shape[1:] == (8, 12, S)
+    ds = loc.dataset(m.dataset_root, "db", "test")
+    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
+    res = loc.localize(batch, top_k=3)
+    assert len(res) == n
+    for i, r in enumerate(res):
+        assert r.db_indices[0] == i and r.db_frame_ids[0] == m.frame_ids[i]
+        assert r.distances[0] < 1e-3 and r.distances[1] > r.distances[0]
+        assert r.position == (pytest.approx(m.positions[i, 0]), pytest.approx(m.positions[i, 1]))
+        assert abs(r.relative_yaw) < 1e-3 and abs(wrap_to_pi(r.heading - m.yaws[i])) < 1e-3
+    # a single sample (no batch dimension) works the same
+    one = loc.localize(ds[3], top_k=1)
+    assert len(one) == 1 and one[0].db_indices[0] == 3
+
+
+@pytest.mark.parametrize("d_deg", [90.0, -90.0, 180.0])
+def test_heading_of_a_yawed_rig(loc, d_deg):
+    """T_body_cam <- R_z(d) T_body_cam (random-yaw augmentation): the frame's yaw becomes yaw - d
+    (DESIGN.md); the localizer reports that heading (db yaw + relative yaw of the query rig)."""
+    m = loc.map
+    ds = loc.dataset(m.dataset_root, "db", "test")
+    d = math.radians(d_deg)
+    for i in (0, 5):
+        s = ds[i]
+        T, new_yaw, _, _ = rotate_body_frame(d, s["T_body_cam"].numpy(), float(m.yaws[i]))
+        s["T_body_cam"] = torch.from_numpy(T)
+        r = loc.localize(s, top_k=2)[0]
+        assert r.db_indices[0] == i and r.distances[0] < 1e-3  # DFT: exactly invariant to quarter turns
+        assert abs(math.degrees(wrap_to_pi(r.relative_yaw + d))) < 360.0 / S  # query rig yawed by -d vs the map
+        assert abs(math.degrees(wrap_to_pi(r.heading - new_yaw))) < 360.0 / S
+
+
+def test_map_save_load_round_trip(loc, ckpt, tmp_path):
+    m = loc.map
+    ds = loc.dataset(m.dataset_root, "query", "test")
+    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
+    before = loc.localize(batch, top_k=4)
+    path = loc.save_map(tmp_path / "map")
+    assert (path / "map.npz").is_file() and (path / "map.json").is_file()
+    other = Localizer.from_checkpoint(ckpt)
+    other.load_map(path)
+    after = other.localize(batch, top_k=4)
+    for a, b in zip(before, after):
+        np.testing.assert_array_equal(a.db_indices, b.db_indices)
+        np.testing.assert_array_equal(a.distances, b.distances)
+        assert a.position == b.position and a.heading == b.heading
+    # a map without its polar BEVs recomputes the top-1's from the dataset: same answers
+    other.build_map(m.dataset_root, "db", region="test", polar="recompute")
+    assert other.map.polar is None
+    again = other.localize(batch, top_k=4)
+    for a, b in zip(before, again):
+        np.testing.assert_array_equal(a.db_indices, b.db_indices)
+        assert abs(math.degrees(wrap_to_pi(a.heading - b.heading))) < 0.5
+    # a corrupt npz is detected
+    (path / "map.npz").write_bytes(b"garbage")
+    with pytest.raises(LocalizeError, match="does not match map.json"):
+        LocalizationMap.load(path)
+
+
+def test_map_of_another_model_is_refused(loc, world, tmp_path):
+    path = loc.save_map(tmp_path / "map")
+    reseeded = Localizer.from_checkpoint(save_checkpoint(train_cfg(world.parent, *EQUIVARIANT_VANILLA),
+                                                         tmp_path / "seed1.ckpt", seed=1))
+    with pytest.raises(MapMismatchError, match=r"different model.*weights_hash"):
+        reseeded.load_map(path)
+    wider = Localizer.from_checkpoint(save_checkpoint(
+        train_cfg(world.parent, *EQUIVARIANT_VANILLA, "aggregator.crop=4"), tmp_path / "crop4.ckpt"))
+    with pytest.raises(MapMismatchError, match=r"config_hash.*descriptor_dim: map 64 vs model 16"):
+        wider.load_map(path)
+
+
+def test_panorama_model_gives_no_heading(world, tmp_path):
+    cfg = train_cfg(world.parent, "encoder=panorama", "encoder.out_channels=16", "datamodule.panorama_size=[16,64]")
+    lz = Localizer.from_checkpoint(save_checkpoint(cfg, tmp_path / "pano.ckpt"))
+    m = lz.build_map(world, "db", region="test")
+    assert m.polar is None and m.descriptors.shape[1] == 16 and len(m) >= 6
+    ds = lz.dataset(world, "db", "test")
+    r = lz.localize(ds[2])[0]
+    assert r.db_indices[0] == 2 and r.heading is None and r.relative_yaw is None
+
+
+def test_errors_and_summary_by_hand():
+    from bevpr.localize import LocalizationResult
+
+    def res(x, y, h):
+        return LocalizationResult(np.array([0]), np.array([0]), np.array([0.0]), (x, y), h, None, 0.0)
+
+    rs = [res(1.0, 0.0, math.radians(170)), res(0.0, 3.0, None), res(0.0, 0.0, math.radians(-5))]
+    pe, he = errors(rs, np.zeros((3, 2)), np.array([math.radians(-170), 0.0, 0.0]))
+    np.testing.assert_allclose(pe, [1.0, 3.0, 0.0])
+    np.testing.assert_allclose(he[[0, 2]], [20.0, 5.0], atol=1e-9)
+    assert np.isnan(he[1])
+    s = summarize(pe, he, 2.0)
+    assert s["median_position_error_m"] == 1.0 and s["share_within_2m"] == pytest.approx(2 / 3)
+    assert s["median_heading_error_deg"] == pytest.approx(12.5)
+
+
+def test_cli_config_writes_csv_and_reuses_the_map(ckpt, world, tmp_path, capsys):
+    over = [f"checkpoint={ckpt}", f"map.root={world}", "map.session=db", "map.region=test", "query.session=query",
+            "query.region=test", f"map.path={tmp_path / 'map'}", f"output_dir={tmp_path / 'out'}", "top_k=3"]
+    with initialize_config_dir(CONF, version_base="1.3"):
+        cfg = compose("localize", overrides=over)
+    s1 = run_localization(cfg)
+    out = capsys.readouterr().out
+    assert "median position error" in out and "within 2m" in out
+    rows = (tmp_path / "out" / "localize.csv").read_text().splitlines()
+    assert rows[0].startswith("query_id,session,frame_id,timestamp_us,gt_x,gt_y,gt_yaw_deg,top_k_db_frame_ids")
+    assert len(rows) == 1 + s1["queries"] and s1["queries"] >= 6
+    assert not s1["map_reused"] and (tmp_path / "map" / "map.json").is_file()
+    s2 = run_localization(cfg)
+    assert s2["map_reused"] and s2["median_position_error_m"] == s1["median_position_error_m"]
+    assert 0.0 <= s1["share_within_2m"] <= 1.0 and np.isfinite(s1["median_heading_error_deg"])
