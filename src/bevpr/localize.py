@@ -92,7 +92,12 @@ def wrap_to_pi(a):
 def _checkpoint_file(path: str | Path) -> Path:
     p = Path(path)
     if p.is_dir():  # a run folder (or its checkpoints/ folder): best, else last
-        for cand in (p / "checkpoints" / "best.ckpt", p / "checkpoints" / "last.ckpt", p / "best.ckpt", p / "last.ckpt"):
+        for cand in (
+            p / "checkpoints" / "best.ckpt",
+            p / "checkpoints" / "last.ckpt",
+            p / "best.ckpt",
+            p / "last.ckpt",
+        ):
             if cand.is_file():
                 return cand
         raise CheckpointError(
@@ -132,14 +137,16 @@ def load_checkpoint(path: str | Path) -> tuple[dict, dict, Path]:
         cfg = ckpt.get("cfg")
     state = ckpt.get("state_dict")
     if not isinstance(cfg, Mapping) or not isinstance(state, Mapping):
-        raise CheckpointError(f"checkpoint {p}: is not a bevpr checkpoint (top-level keys {sorted(ckpt)[:12]}); {expected}")
+        raise CheckpointError(
+            f"checkpoint {p}: is not a bevpr checkpoint (top-level keys {sorted(ckpt)[:12]}); {expected}"
+        )
     if isinstance(cfg, DictConfig):
         cfg = OmegaConf.to_container(cfg, resolve=True)
     missing = [k for k in ("backbone", "encoder", "aggregator") if k not in cfg]
     if missing:
         raise CheckpointError(f"checkpoint {p}: its config lacks {missing}; {expected}")
     if any(k.startswith("model.") for k in state):
-        state = {k[len("model."):]: v for k, v in state.items() if k.startswith("model.")}
+        state = {k[len("model.") :]: v for k, v in state.items() if k.startswith("model.")}
     return dict(cfg), dict(state), p
 
 
@@ -287,9 +294,21 @@ class LocalizationMap:
             raise LocalizeError(f"map {npz}: does not match {MAP_JSON} (sha1 differs); rebuild the map")
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-        extra = {k: v for k, v in meta.items() if k not in (
-            "format_version", "session", "region", "dataset_root", "num_frames", "polar_stored", "fingerprint",
-            "npz_sha1")}
+        extra = {
+            k: v
+            for k, v in meta.items()
+            if k
+            not in (
+                "format_version",
+                "session",
+                "region",
+                "dataset_root",
+                "num_frames",
+                "polar_stored",
+                "fingerprint",
+                "npz_sha1",
+            )
+        }
         return cls(
             descriptors=arrays["descriptors"],
             positions=arrays["positions"],
@@ -321,8 +340,9 @@ class Localizer:
         fingerprint: precomputed :func:`model_fingerprint` (computed when None).
     """
 
-    def __init__(self, model: torch.nn.Module, cfg: Mapping, device: str | torch.device = "cpu",
-                 fingerprint: dict | None = None):
+    def __init__(
+        self, model: torch.nn.Module, cfg: Mapping, device: str | torch.device = "cpu", fingerprint: dict | None = None
+    ):
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.cfg = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
@@ -352,7 +372,9 @@ class Localizer:
         try:
             model = build_place_model(build_cfg)
         except Exception as e:  # noqa: BLE001
-            raise CheckpointError(f"checkpoint {p}: its config does not build a PlaceModel ({type(e).__name__}: {e})") from e
+            raise CheckpointError(
+                f"checkpoint {p}: its config does not build a PlaceModel ({type(e).__name__}: {e})"
+            ) from e
         try:
             model.load_state_dict(state, strict=True)
         except RuntimeError as e:
@@ -424,8 +446,9 @@ class Localizer:
         )
 
     def _loader(self, dataset, batch_size: int, num_workers: int):
-        return torch.utils.data.DataLoader(dataset, batch_size=int(batch_size), shuffle=False,
-                                           num_workers=int(num_workers), collate_fn=_collate)
+        return torch.utils.data.DataLoader(
+            dataset, batch_size=int(batch_size), shuffle=False, num_workers=int(num_workers), collate_fn=_collate
+        )
 
     def _to_device(self, batch: Mapping) -> dict:
         return {k: (v.to(self.device) if torch.is_tensor(v) else v) for k, v in batch.items()}
@@ -436,7 +459,8 @@ class Localizer:
         a batch is returned as is."""
         b = dict(sample_or_batch)
         single = (keys.IMAGES in b and b[keys.IMAGES].dim() == 4) or (
-            keys.IMAGES not in b and keys.PANORAMA in b and b[keys.PANORAMA].dim() == 3)
+            keys.IMAGES not in b and keys.PANORAMA in b and b[keys.PANORAMA].dim() == 3
+        )
         if single:
             b = {k: (v.unsqueeze(0) if torch.is_tensor(v) else [v]) for k, v in b.items()}
         return b
@@ -482,8 +506,9 @@ class Localizer:
         descriptors = np.concatenate(descs).astype(np.float32)
         fp = self.fingerprint()
         if descriptors.shape[1] != fp["descriptor_dim"]:
-            raise LocalizeError(f"build_map: the model gives {descriptors.shape[1]}-d descriptors, expected "
-                                f"{fp['descriptor_dim']}")
+            raise LocalizeError(
+                f"build_map: the model gives {descriptors.shape[1]}-d descriptors, expected {fp['descriptor_dim']}"
+            )
         sess = ds.split.sessions[0]
         self.map = LocalizationMap(
             descriptors=descriptors,
@@ -499,9 +524,15 @@ class Localizer:
             meta={"checkpoint": getattr(self, "checkpoint_path", None)},
         )
         self._map_dataset = ds
-        log.info("map: %d frames of %s/%s (region %s), D=%d, polar BEVs %s", N, dataset_root, session, region,
-                 descriptors.shape[1], "stored (float16)" if store else ("recomputed for the top-1" if self.is_bev else
-                                                                        "not needed"))
+        log.info(
+            "map: %d frames of %s/%s (region %s), D=%d, polar BEVs %s",
+            N,
+            dataset_root,
+            session,
+            region,
+            descriptors.shape[1],
+            "stored (float16)" if store else ("recomputed for the top-1" if self.is_bev else "not needed"),
+        )
         return self.map
 
     def save_map(self, path: str | Path) -> Path:
@@ -559,8 +590,9 @@ class Localizer:
         out = self.embed(sample_or_batch)
         return self.localize_embedded(out["descriptor"], out.get("polar_bev"), top_k)
 
-    def localize_embedded(self, descriptor: torch.Tensor, polar_bev: torch.Tensor | None = None,
-                          top_k: int = 5) -> list[LocalizationResult]:
+    def localize_embedded(
+        self, descriptor: torch.Tensor, polar_bev: torch.Tensor | None = None, top_k: int = 5
+    ) -> list[LocalizationResult]:
         """As :meth:`localize`, from already computed descriptors (B, D) and polar BEVs (B, C, R, S)."""
         from bevpr.models.yaw import estimate_yaw
 
@@ -580,19 +612,28 @@ class Localizer:
             r1 = int(top1[b])
             db_yaw = float(m.yaws[r1])
             heading = None if rel is None else float(wrap_to_pi(db_yaw + rel[b]))
-            results.append(LocalizationResult(
-                db_indices=idx[b].copy(),
-                db_frame_ids=m.frame_ids[idx[b]].copy(),
-                distances=dist[b].copy(),
-                position=(float(m.positions[r1, 0]), float(m.positions[r1, 1])),
-                heading=heading,
-                relative_yaw=None if rel is None else float(rel[b]),
-                db_yaw=db_yaw,
-            ))
+            results.append(
+                LocalizationResult(
+                    db_indices=idx[b].copy(),
+                    db_frame_ids=m.frame_ids[idx[b]].copy(),
+                    distances=dist[b].copy(),
+                    position=(float(m.positions[r1, 0]), float(m.positions[r1, 1])),
+                    heading=heading,
+                    relative_yaw=None if rel is None else float(rel[b]),
+                    db_yaw=db_yaw,
+                )
+            )
         return results
 
-    def localize_session(self, dataset_root: str | Path, session: str, region: str | None = None, top_k: int = 5,
-                         batch_size: int = 16, num_workers: int = 0) -> tuple[list[LocalizationResult], object]:
+    def localize_session(
+        self,
+        dataset_root: str | Path,
+        session: str,
+        region: str | None = None,
+        top_k: int = 5,
+        batch_size: int = 16,
+        num_workers: int = 0,
+    ) -> tuple[list[LocalizationResult], object]:
         """Localize every frame of a query session (of ``region``) -> (results, its PlaceDataset)."""
         ds = self.dataset(dataset_root, session, region)
         results: list[LocalizationResult] = []
@@ -631,8 +672,14 @@ def summarize(pos_err: np.ndarray, head_err: np.ndarray, radius: float = 2.0) ->
     }
 
 
-def write_results_csv(path: str | Path, results: Sequence[LocalizationResult], dataset, pos_err: np.ndarray,
-                      head_err: np.ndarray, radius: float) -> Path:
+def write_results_csv(
+    path: str | Path,
+    results: Sequence[LocalizationResult],
+    dataset,
+    pos_err: np.ndarray,
+    head_err: np.ndarray,
+    radius: float,
+) -> Path:
     """One row per query: ids, ground truth, top-k, estimate and errors; written atomically."""
     import csv
 
@@ -640,20 +687,51 @@ def write_results_csv(path: str | Path, results: Sequence[LocalizationResult], d
     sess = split.sessions[0]
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["query_id", "session", "frame_id", "timestamp_us", "gt_x", "gt_y", "gt_yaw_deg", "top_k_db_frame_ids",
-                "top_k_desc_dist", "est_x", "est_y", "est_yaw_deg", "relative_yaw_deg", "db_yaw_deg",
-                "position_error_m", "heading_error_deg", f"within_{radius:g}m"])
+    w.writerow(
+        [
+            "query_id",
+            "session",
+            "frame_id",
+            "timestamp_us",
+            "gt_x",
+            "gt_y",
+            "gt_yaw_deg",
+            "top_k_db_frame_ids",
+            "top_k_desc_dist",
+            "est_x",
+            "est_y",
+            "est_yaw_deg",
+            "relative_yaw_deg",
+            "db_yaw_deg",
+            "position_error_m",
+            "heading_error_deg",
+            f"within_{radius:g}m",
+        ]
+    )
     fmt = lambda v: "" if v is None or not np.isfinite(v) else f"{v:.4f}"  # noqa: E731
     for i, r in enumerate(results):
         f = int(split.frame[i])
-        w.writerow([
-            i, sess.name, sess.frames[f].frame_id, int(sess.timestamps_us[f]), fmt(split.xy[i, 0]), fmt(split.xy[i, 1]),
-            fmt(math.degrees(split.yaw[i])), " ".join(str(int(v)) for v in r.db_frame_ids),
-            " ".join(f"{v:.5f}" for v in r.distances), fmt(r.position[0]), fmt(r.position[1]),
-            "" if r.heading is None else fmt(math.degrees(r.heading)),
-            "" if r.relative_yaw is None else fmt(math.degrees(r.relative_yaw)), fmt(math.degrees(r.db_yaw)),
-            fmt(pos_err[i]), fmt(head_err[i]), int(bool(np.isfinite(pos_err[i]) and pos_err[i] <= radius)),
-        ])
+        w.writerow(
+            [
+                i,
+                sess.name,
+                sess.frames[f].frame_id,
+                int(sess.timestamps_us[f]),
+                fmt(split.xy[i, 0]),
+                fmt(split.xy[i, 1]),
+                fmt(math.degrees(split.yaw[i])),
+                " ".join(str(int(v)) for v in r.db_frame_ids),
+                " ".join(f"{v:.5f}" for v in r.distances),
+                fmt(r.position[0]),
+                fmt(r.position[1]),
+                "" if r.heading is None else fmt(math.degrees(r.heading)),
+                "" if r.relative_yaw is None else fmt(math.degrees(r.relative_yaw)),
+                fmt(math.degrees(r.db_yaw)),
+                fmt(pos_err[i]),
+                fmt(head_err[i]),
+                int(bool(np.isfinite(pos_err[i]) and pos_err[i] <= radius)),
+            ]
+        )
     atomic_write_bytes(path, buf.getvalue().encode())
     return Path(path)
 
@@ -687,19 +765,40 @@ def run_localization(cfg: DictConfig) -> dict:
             )
         reused = True
     else:
-        loc.build_map(map_root, cfg.map.session, cfg.map.region, polar=cfg.map.polar,
-                      batch_size=cfg.batch_size, num_workers=cfg.num_workers)
+        loc.build_map(
+            map_root,
+            cfg.map.session,
+            cfg.map.region,
+            polar=cfg.map.polar,
+            batch_size=cfg.batch_size,
+            num_workers=cfg.num_workers,
+        )
         if map_path:
             loc.save_map(map_path)
-    results, ds = loc.localize_session(query_root, cfg.query.session, cfg.query.region, top_k=cfg.top_k,
-                                       batch_size=cfg.batch_size, num_workers=cfg.num_workers)
+    results, ds = loc.localize_session(
+        query_root,
+        cfg.query.session,
+        cfg.query.region,
+        top_k=cfg.top_k,
+        batch_size=cfg.batch_size,
+        num_workers=cfg.num_workers,
+    )
     pos_err, head_err = errors(results, ds.split.xy, ds.split.yaw)
     radius = float(cfg.success_radius)
     csv_path = write_results_csv(out_dir / "localize.csv", results, ds, pos_err, head_err, radius)
     summary = summarize(pos_err, head_err, radius)
-    summary.update({"checkpoint": loc.checkpoint_path, "map_session": cfg.map.session, "map_region": cfg.map.region,
-                    "map_frames": len(loc.map), "map_reused": reused, "query_session": cfg.query.session,
-                    "query_region": cfg.query.region, "csv": str(csv_path)})
+    summary.update(
+        {
+            "checkpoint": loc.checkpoint_path,
+            "map_session": cfg.map.session,
+            "map_region": cfg.map.region,
+            "map_frames": len(loc.map),
+            "map_reused": reused,
+            "query_session": cfg.query.session,
+            "query_region": cfg.query.region,
+            "csv": str(csv_path),
+        }
+    )
     atomic_write_bytes(out_dir / "localize_summary.json", json.dumps(summary, indent=1).encode())
     w = f"{radius:g}m"
     print(

@@ -33,16 +33,36 @@ from bevpr.localize import (
 
 CONF = str(Path(__file__).resolve().parents[2] / "conf")
 S = 32  # sectors: 90 deg = 8 sectors exactly
-TINY_WORLD = ["data.world.size=tiny", "data.image_size=[16,32]", "data.world.lidar.beams=8",
-              "data.world.lidar.azimuth_resolution_deg=6.0", "data.world.region_blocks={train:1,val:1,test:1}",
-              "data.world.buffer_length=10"]
-EQUIVARIANT_VANILLA = ["encoder=vanilla", "encoder.grid_size=16", "encoder.num_heights=4", "encoder.compress_kernel=1",
-                       "encoder.num_refine=0", "aggregator=dft", "aggregator.crop=8"]
+TINY_WORLD = [
+    "data.world.size=tiny",
+    "data.image_size=[16,32]",
+    "data.world.lidar.beams=8",
+    "data.world.lidar.azimuth_resolution_deg=6.0",
+    "data.world.region_blocks={train:1,val:1,test:1}",
+    "data.world.buffer_length=10",
+]
+EQUIVARIANT_VANILLA = [
+    "encoder=vanilla",
+    "encoder.grid_size=16",
+    "encoder.num_heights=4",
+    "encoder.compress_kernel=1",
+    "encoder.num_refine=0",
+    "aggregator=dft",
+    "aggregator.crop=8",
+]
 
 
 def train_cfg(data_root, *overrides):
-    over = ["backbone=tiny", "model.bev_channels=8", "model.num_rings=12", f"model.num_sectors={S}",
-            f"data.root={data_root}", f"paths.output_dir={data_root}/run", *TINY_WORLD, *overrides]
+    over = [
+        "backbone=tiny",
+        "model.bev_channels=8",
+        "model.num_rings=12",
+        f"model.num_sectors={S}",
+        f"data.root={data_root}",
+        f"paths.output_dir={data_root}/run",
+        *TINY_WORLD,
+        *overrides,
+    ]
     with initialize_config_dir(CONF, version_base="1.3"):
         return compose("train", overrides=over)
 
@@ -53,8 +73,16 @@ def save_checkpoint(cfg, path, seed=0):
 
     torch.manual_seed(seed)
     module = PlaceRecognitionModule(cfg)
-    torch.save({"epoch": 0, "global_step": 0, "pytorch-lightning_version": "2", "state_dict": module.state_dict(),
-                "hyper_parameters": dict(module.hparams)}, path)
+    torch.save(
+        {
+            "epoch": 0,
+            "global_step": 0,
+            "pytorch-lightning_version": "2",
+            "state_dict": module.state_dict(),
+            "hyper_parameters": dict(module.hparams),
+        },
+        path,
+    )
     return path
 
 
@@ -171,12 +199,14 @@ def test_map_save_load_round_trip(loc, ckpt, tmp_path):
 
 def test_map_of_another_model_is_refused(loc, world, tmp_path):
     path = loc.save_map(tmp_path / "map")
-    reseeded = Localizer.from_checkpoint(save_checkpoint(train_cfg(world.parent, *EQUIVARIANT_VANILLA),
-                                                         tmp_path / "seed1.ckpt", seed=1))
+    reseeded = Localizer.from_checkpoint(
+        save_checkpoint(train_cfg(world.parent, *EQUIVARIANT_VANILLA), tmp_path / "seed1.ckpt", seed=1)
+    )
     with pytest.raises(MapMismatchError, match=r"different model.*weights_hash"):
         reseeded.load_map(path)
-    wider = Localizer.from_checkpoint(save_checkpoint(
-        train_cfg(world.parent, *EQUIVARIANT_VANILLA, "aggregator.crop=4"), tmp_path / "crop4.ckpt"))
+    wider = Localizer.from_checkpoint(
+        save_checkpoint(train_cfg(world.parent, *EQUIVARIANT_VANILLA, "aggregator.crop=4"), tmp_path / "crop4.ckpt")
+    )
     with pytest.raises(MapMismatchError, match=r"config_hash.*descriptor_dim: map 64 vs model 16"):
         wider.load_map(path)
 
@@ -208,8 +238,17 @@ def test_errors_and_summary_by_hand():
 
 
 def test_cli_config_writes_csv_and_reuses_the_map(ckpt, world, tmp_path, capsys):
-    over = [f"checkpoint={ckpt}", f"map.root={world}", "map.session=db", "map.region=test", "query.session=query",
-            "query.region=test", f"map.path={tmp_path / 'map'}", f"output_dir={tmp_path / 'out'}", "top_k=3"]
+    over = [
+        f"checkpoint={ckpt}",
+        f"map.root={world}",
+        "map.session=db",
+        "map.region=test",
+        "query.session=query",
+        "query.region=test",
+        f"map.path={tmp_path / 'map'}",
+        f"output_dir={tmp_path / 'out'}",
+        "top_k=3",
+    ]
     with initialize_config_dir(CONF, version_base="1.3"):
         cfg = compose("localize", overrides=over)
     s1 = run_localization(cfg)
