@@ -151,3 +151,13 @@ def test_far_outside_locations_read_zero_with_zero_gradient():
         assert torch.all(out == 0)
         out.sum().backward()
         assert torch.all(loc.grad == 0) and torch.all(value.grad == 0)
+
+
+def test_chunked_embedding_bag_equals_one_call(monkeypatch):
+    import bevpr.models.ops.deformable_attention as msda_module
+
+    value, loc, weights = _inputs(seed=7, bs=2, nq=9, dtype=torch.float32)
+    whole = multi_scale_deformable_attention_embedding_bag(value, SHAPES, loc, weights)
+    monkeypatch.setattr(msda_module, "_CHUNK_POINTS", 20)  # chunks of 2 queries
+    chunked = multi_scale_deformable_attention_embedding_bag(value, SHAPES, loc, weights)
+    torch.testing.assert_close(chunked, whole, atol=1e-6, rtol=1e-6)

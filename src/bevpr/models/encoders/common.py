@@ -17,6 +17,8 @@ from bevpr.data import keys
 from bevpr.geometry.camera import project_points
 from bevpr.geometry.polar import cartesian_cell_centres
 
+PROJECT_CHUNK = 1 << 18  # (view, point) pairs projected at once; bounds temporary memory only
+
 
 def height_centres(z_range: Sequence[float], num_heights: int) -> torch.Tensor:
     """(num_heights,) float64 centres of equal slices of [z_min, z_max] (metres, body frame)."""
@@ -62,7 +64,16 @@ def project_to_views(
     """
     K = batch[keys.INTRINSICS].to(dtype)
     T = batch[keys.T_BODY_CAM].to(dtype)
-    uv, _, valid = project_points(points.to(dtype), K, T, image_hw)
+    points = points.to(dtype)
+    B, V = K.shape[:2]
+    step = max(PROJECT_CHUNK // max(B * V, 1), 1)
+    if points.shape[0] <= step:
+        uv, _, valid = project_points(points, K, T, image_hw)
+    else:  # bound the (B, V, N, 3) temporaries of the projection: project chunks of points
+        uv = points.new_empty(B, V, points.shape[0], 2)
+        valid = torch.empty(B, V, points.shape[0], dtype=torch.bool, device=points.device)
+        for s in range(0, points.shape[0], step):
+            uv[:, :, s : s + step], _, valid[:, :, s : s + step] = project_points(points[s : s + step], K, T, image_hw)
     image_valid = batch.get(keys.IMAGE_VALID)
     if image_valid is not None:
         valid = valid & image_valid.to(torch.bool)[:, :, None]

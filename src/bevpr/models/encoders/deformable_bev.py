@@ -82,10 +82,11 @@ class SpatialCrossAttention(nn.Module):
         h, w = views.feat_hw
         offsets = self.sampling_offsets(q_sel).view(R, L, H, A, P, 2)
         scale = offsets.new_tensor([1.0 / w, 1.0 / h])
-        loc = views.ref[:, :, None, :, None, :] + offsets * scale  # (R, L, H, A, P, 2)
+        # in place on the Linear outputs (their backward does not need them): fewer full-size temporaries
+        loc = offsets.mul_(scale).add_(views.ref[:, :, None, :, None, :])  # (R, L, H, A, P, 2)
         logits = self.attention_weights(q_sel).view(R, L, H, A, P)
         mask = views.anchor_valid[:, :, None, :, None].expand(R, L, 1, A, P)
-        logits = logits.masked_fill(~mask, torch.finfo(logits.dtype).min)
+        logits = logits.masked_fill_(~mask, torch.finfo(logits.dtype).min)
         weights = logits.view(R, L, H, A * P).softmax(-1) * mask.reshape(R, L, 1, A * P).to(logits.dtype)
         return loc.view(R, L, H, A * P, 2), weights
 

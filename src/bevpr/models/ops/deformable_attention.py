@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 
 _PAD = 2  # zero border of the value maps in the embedding-bag formulation
+_CHUNK_POINTS = 1 << 17  # sampling points per embedding-bag call (bounds temporary memory, not results)
 
 
 def _shapes_as_list(spatial_shapes: torch.Tensor | list | tuple) -> list[tuple[int, int]]:
@@ -117,8 +118,28 @@ def multi_scale_deformable_attention_embedding_bag(
     table = torch.cat(padded, dim=-1).transpose(-1, -2)  # (bs, heads, keys_padded, ch)
     keys_padded = table.shape[2]
     table = table.reshape(bs * heads * keys_padded, ch)
+    per_query = bs * heads * levels * points
+    if nq * per_query <= _CHUNK_POINTS or nq == 1:
+        out = _embedding_bag_core(table, keys_padded, shapes, sampling_locations, attention_weights)
+    else:  # bound the per-tap temporaries (indices, weights, embedding_bag's offset2bag) by chunks of queries
+        step = max(_CHUNK_POINTS // per_query, 1)
+        out = torch.cat(
+            [
+                _embedding_bag_core(
+                    table, keys_padded, shapes, sampling_locations[:, s : s + step], attention_weights[:, s : s + step]
+                ).view(bs, -1, heads * ch)
+                for s in range(0, nq, step)
+            ],
+            dim=1,
+        )
+    return out.view(bs, nq, heads * ch)
+
+
+def _embedding_bag_core(table, keys_padded, shapes, sampling_locations, attention_weights) -> torch.Tensor:
+    """(bs * nq * heads, C_h) for one chunk of queries; ``table`` from the padded value maps."""
+    bs, nq, heads, levels, points, _ = sampling_locations.shape
     idt = torch.int32 if table.shape[0] < 2**31 else torch.int64
-    dev, dt = value.device, value.dtype
+    dev, dt = table.device, table.dtype
     hw = torch.tensor(shapes, device=dev)
     wp = hw[:, 1] + 2 * _PAD  # padded widths (levels,)
     sizes = (hw[:, 0] + 2 * _PAD) * wp
@@ -147,7 +168,7 @@ def multi_scale_deformable_attention_embedding_bag(
         per_sample_weights=weight.view(bs * nq * heads, levels * points * 4),
         mode="sum",
     )
-    return out.view(bs, nq, heads * ch)
+    return out
 
 
 def multi_scale_deformable_attention_grid_sample(
