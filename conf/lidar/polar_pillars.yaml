@@ -9,5 +9,6 @@ z_range: ${data.z_range}            # body-frame heights kept, metres
 num_heights: 8                      # height bins before height compression
 point_channels: [16, 32]            # per-point MLP widths (the last is the per-cell feature size)
 out_channels: ${model.bev_channels} # 128 LiDAR + 128 visual channels in the paper
-num_blocks: 2                       # 3x3 polar conv blocks after height compression
+hidden_channels: 64                 # height compression and 3x3 blocks (then 1x1 to out_channels)
+num_blocks: 1                       # 3x3 polar conv blocks after height compression (CPU budget)
 intensity_scale: ${oc.select:data.intensity_scale,1.0}

@@ -41,6 +41,7 @@ def lidar_enc(C=6):
         num_heights=4,
         point_channels=(8,),
         out_channels=C,
+        hidden_channels=8,
         num_blocks=1,
     ).eval()
 

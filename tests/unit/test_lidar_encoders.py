@@ -51,6 +51,7 @@ def pillars(**kw):
         num_heights=H,
         point_channels=(8, 16),
         out_channels=12,
+        hidden_channels=8,
         num_blocks=1,
     )
     args.update(kw)

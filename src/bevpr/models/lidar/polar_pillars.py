@@ -45,6 +45,8 @@ class PolarPillarsEncoder(nn.Module):
         num_heights: height bins of the cylinder before height compression.
         point_channels: widths of the per-point MLP (the last is the per-cell feature size C).
         out_channels: channels of the output polar BEV (128 in the paper's fusion).
+        hidden_channels: width of the height compression and of the 3x3 polar blocks (a 1x1 conv then
+            expands to ``out_channels``: 3x3 convs at 128 channels on a 40 x 120 grid dominate a CPU step).
         num_blocks: 3x3 polar conv blocks after height compression.
         intensity_scale: multiplies the intensity channel (datasets store 0..1 or 0..255).
 
@@ -63,7 +65,8 @@ class PolarPillarsEncoder(nn.Module):
         num_heights: int = 8,
         point_channels=(16, 32),
         out_channels: int = 128,
-        num_blocks: int = 2,
+        hidden_channels: int = 64,
+        num_blocks: int = 1,
         intensity_scale: float = 1.0,
     ):
         super().__init__()
@@ -81,8 +84,12 @@ class PolarPillarsEncoder(nn.Module):
             c_in = c
         self.point_mlp = nn.Sequential(*layers)
         self.cell_channels = c_in + 1  # + log(1 + points in the cell)
-        self.compress = polar_block(self.cell_channels * num_heights, self.out_channels, kernel_size=1)
-        self.blocks = nn.Sequential(*[polar_block(self.out_channels, self.out_channels) for _ in range(num_blocks)])
+        hidden = int(hidden_channels)
+        self.compress = polar_block(self.cell_channels * num_heights, hidden, kernel_size=1)
+        self.blocks = nn.Sequential(
+            *[polar_block(hidden, hidden) for _ in range(num_blocks)],
+            polar_block(hidden, self.out_channels, kernel_size=1),
+        )
 
     def scatter(self, points: torch.Tensor, points_valid: torch.Tensor | None = None) -> torch.Tensor:
         """The parameter-light part: points -> per-cell features (B, C_cell, H, R, S), 0 where empty.
