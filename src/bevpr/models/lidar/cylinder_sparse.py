@@ -41,7 +41,7 @@ CPU_ONLY_SPCONV = (
 )
 CPU_TRAINING_REFUSED = (
     "lidar=cylinder_sparse cannot be trained on CPU: spconv's backward pass has no CPU kernel (it needs CUDA). "
-    "Train on a GPU (trainer.accelerator=gpu, with a CUDA build of spconv), or use lidar=polar_pillars on CPU. "
+    "Train on a GPU (trainer=gpu, with a CUDA build of spconv), or use lidar=polar_pillars on CPU. "
     "Inference (model.eval() or torch.no_grad()) runs on CPU."
 )
 
