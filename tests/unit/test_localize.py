@@ -261,3 +261,36 @@ def test_cli_config_writes_csv_and_reuses_the_map(ckpt, world, tmp_path, capsys)
     s2 = run_localization(cfg)
     assert s2["map_reused"] and s2["median_position_error_m"] == s1["median_position_error_m"]
     assert 0.0 <= s1["share_within_2m"] <= 1.0 and np.isfinite(s1["median_heading_error_deg"])
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [
+            *EQUIVARIANT_VANILLA,
+            "fusion=lidar",
+            "lidar.hidden_channels=8",
+            "lidar.point_channels=[8,8]",
+            "data.max_points=1024",
+        ],
+        [
+            "encoder=panorama",
+            "encoder.out_channels=16",
+            "datamodule.panorama_size=[16,64]",
+            "fusion=late",
+            "fusion.branch_dim=8",
+            "fusion.range_image.rows=8",
+            "fusion.range_image.cols=64",
+            "fusion.range_image.channels=[8,8]",
+        ],
+    ],
+    ids=["middle_fusion", "late_fusion"],
+)
+def test_fusion_models_load_scans_and_localize(world, tmp_path, overrides):
+    lz = Localizer.from_checkpoint(save_checkpoint(train_cfg(world.parent, *overrides), tmp_path / "f.ckpt"))
+    assert lz.needs_lidar
+    m = lz.build_map(world, "db", region="test")
+    assert m.descriptors.shape[1] == lz.descriptor_dim()
+    r = lz.localize(lz.dataset(world, "db", "test")[1])[0]
+    assert r.db_indices[0] == 1 and r.distances[0] < 1e-3
+    assert (r.heading is None) == (not lz.is_bev)
