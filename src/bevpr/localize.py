@@ -349,6 +349,7 @@ class Localizer:
         self.is_bev = bool(getattr(model, "is_bev", getattr(model.encoder, "input", "images") == "images"))
         self.needs_lidar = bool(getattr(model, "needs_lidar", False))
         self._fingerprint = fingerprint
+        self.checkpoint_path: str | None = None
         self.map: LocalizationMap | None = None
         self._map_dataset = None
 
@@ -521,7 +522,7 @@ class Localizer:
             dataset_root=str(Path(dataset_root).resolve()),
             fingerprint=fp,
             polar=np.concatenate(polars) if store else None,
-            meta={"checkpoint": getattr(self, "checkpoint_path", None)},
+            meta={"checkpoint": self.checkpoint_path},
         )
         self._map_dataset = ds
         log.info(
@@ -551,7 +552,7 @@ class Localizer:
             ck = m.meta.get("checkpoint")
             raise MapMismatchError(
                 f"{source} was built with a different model than this localizer's "
-                f"({getattr(self, 'checkpoint_path', 'given model')}); differences: {'; '.join(diffs)}. "
+                f"({self.checkpoint_path or 'given model'}); differences: {'; '.join(diffs)}. "
                 f"Rebuild the map with this checkpoint" + (f" (map built from {ck})" if ck else "")
             )
 
