@@ -3,6 +3,7 @@ _target_: lightning.pytorch.Trainer
 accelerator: cpu
 devices: 1
 max_epochs: 8
+max_time: null                   # e.g. "00:00:11:00" (DD:HH:MM:SS): stop training then, test the best checkpoint
 precision: 32-true
 log_every_n_steps: 5
 num_sanity_val_steps: 0

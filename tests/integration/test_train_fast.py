@@ -27,7 +27,8 @@ def data_root(tmp_path_factory):
 
 
 def _cfg(data_root, out, *extra):
-    over = ["debug=fast", "data.name=tiny_test", f"data.root={data_root}", "datamodule.panorama_size=[16,64]",
+    enc = [] if any(e.startswith("encoder=") for e in extra) else ["encoder=panorama"]  # fast baseline
+    over = ["debug=fast", *enc, "data.name=tiny_test", f"data.root={data_root}", "datamodule.panorama_size=[16,64]",
             f"paths.output_dir={out}", f"paths.root={out.parent}", "callbacks.recall.grid_queries=2", *extra]
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         return compose("train", overrides=over)
@@ -49,9 +50,14 @@ def _weights(ckpt):
     return torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
 
 
-def test_fast_run_writes_everything_and_tensorboard_has_recall(data_root, tmp_path):
-    out = tmp_path / "run"
-    m = run_training(_cfg(data_root, out))
+@pytest.fixture(scope="module")
+def fast_run(data_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("fast") / "run"
+    return out, run_training(_cfg(data_root, out))
+
+
+def test_fast_run_writes_everything_and_tensorboard_has_recall(fast_run):
+    out, m = fast_run
     for f in ("config.yaml", "checkpoints/best.ckpt", "checkpoints/last.ckpt", "test_queries.csv", "data_wait.json"):
         assert (out / f).is_file(), f
     r1 = _scalars(out, "val/R@1")
@@ -71,12 +77,13 @@ def test_fast_run_writes_everything_and_tensorboard_has_recall(data_root, tmp_pa
     assert m["val/R@5"] > 0.3
 
 
-def test_resume_matches_uninterrupted_and_same_seed_same_recall(data_root, tmp_path):
-    a = tmp_path / "a"
-    ma = run_training(_cfg(data_root, a, "test_after_fit=false"))
+def test_resume_matches_uninterrupted_and_same_seed_same_recall(fast_run, data_root, tmp_path):
+    a, ma = fast_run  # uninterrupted, 2 epochs
     b = tmp_path / "b"
     run_training(_cfg(data_root, b, "test_after_fit=false", "+callbacks.stop._target_=train_helpers.StopAfterEpoch"))
     assert torch.load(b / "checkpoints/last.ckpt", weights_only=False)["epoch"] == 0
+    # an independent run with the same seed: same recall after epoch 0
+    assert _scalars(b, "val/R@1")[0] == _scalars(a, "val/R@1")[0]
     mb = run_training(_cfg(data_root, b, "test_after_fit=false", "ckpt_path=last"))
     wa, wb = _weights(a / "checkpoints/last.ckpt"), _weights(b / "checkpoints/last.ckpt")
     assert wa.keys() == wb.keys()
@@ -84,10 +91,8 @@ def test_resume_matches_uninterrupted_and_same_seed_same_recall(data_root, tmp_p
         torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0, msg=k)
     ca, cb = (torch.load(p / "checkpoints/last.ckpt", weights_only=False) for p in (a, b))
     assert ca["global_step"] == cb["global_step"] and ca["epoch"] == cb["epoch"]
-    assert ma["val/R@1"] == mb["val/R@1"]
-    c = tmp_path / "c"
-    mc = run_training(_cfg(data_root, c, "test_after_fit=false"))
-    assert mc["val/R@1"] == ma["val/R@1"] and mc["val/R@5"] == ma["val/R@5"]
+    assert ca["lr_schedulers"] == cb["lr_schedulers"]
+    assert ma["val/R@1"] == mb["val/R@1"] and ma["val/R@5"] == mb["val/R@5"]
 
 
 def test_non_finite_loss_stops_with_step_and_batch(data_root, tmp_path):
@@ -109,7 +114,7 @@ def test_cli_typo_names_the_options():
 
 @pytest.mark.slow
 def test_multirun_one_folder_per_run(data_root, tmp_path):
-    r = _cli("-m", "debug=fast", "data.name=tiny_test", f"data.root={data_root}", "datamodule.panorama_size=[16,64]",
+    r = _cli("-m", "debug=fast", "encoder=panorama", "data.name=tiny_test", f"data.root={data_root}", "datamodule.panorama_size=[16,64]",
              f"paths.root={tmp_path}", "trainer.max_epochs=1", "test_after_fit=false", "seed=1,2", timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     runs = sorted((tmp_path / "multirun").glob("*/*"))
