@@ -16,6 +16,7 @@ datamodule:
   panorama_size: [32, 128]
 trainer:
   max_epochs: 2
+  max_time: null
   log_every_n_steps: 2
   enable_model_summary: false
 callbacks:

@@ -3,7 +3,8 @@ _target_: lightning.pytorch.Trainer
 accelerator: cpu
 devices: 1
 max_epochs: 8
-max_time: null                   # e.g. "00:00:11:00" (DD:HH:MM:SS): stop training then, test the best checkpoint
+max_time: "00:00:10:00"          # DD:HH:MM:SS cap on training (then the best checkpoint is tested): keeps the
+                                 # default CPU run <= 15 min with world generation; null: run all max_epochs
 precision: 32-true
 log_every_n_steps: 5
 num_sanity_val_steps: 0

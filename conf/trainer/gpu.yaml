@@ -5,4 +5,5 @@ accelerator: gpu
 devices: 1
 max_epochs: 30
 precision: 16-mixed
+max_time: null
 benchmark: true
