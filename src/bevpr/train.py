@@ -25,7 +25,7 @@ def _instantiate_callbacks(cfg: DictConfig | None) -> list:
     if not cfg:
         return []
     out = []
-    for name, node in cfg.items():
+    for node in cfg.values():
         if node is None or node.get("_target_") in (None, "null"):
             continue
         out.append(instantiate(node))
@@ -90,9 +90,12 @@ def run_training(cfg: DictConfig) -> dict:
             metrics.update({k: float(v) for k, v in res[0].items()})
     if logger is not None and hasattr(logger, "log_hyperparams"):
         hp = {
-            "backbone": cfg.backbone.get("name"), "encoder": str(cfg.encoder.get("_target_")).rsplit(".", 1)[-1],
-            "aggregator": str(cfg.aggregator.get("_target_")), "seed": int(cfg.seed),
-            "batch_size": int(dm_cfg.batch_size), "lr": float(cfg.optimizer.get("lr", 0.0)),
+            "backbone": cfg.backbone.get("name"),
+            "encoder": str(cfg.encoder.get("_target_")).rsplit(".", 1)[-1],
+            "aggregator": str(cfg.aggregator.get("_target_")),
+            "seed": int(cfg.seed),
+            "batch_size": int(dm_cfg.batch_size),
+            "lr": float(cfg.optimizer.get("lr", 0.0)),
             "max_epochs": int(cfg.trainer.max_epochs),
         }
         logger.log_hyperparams(hp, {f"hp/{k}": v for k, v in metrics.items() if "R@" in k})

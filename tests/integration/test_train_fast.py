@@ -28,8 +28,17 @@ def data_root(tmp_path_factory):
 
 def _cfg(data_root, out, *extra):
     enc = [] if any(e.startswith("encoder=") for e in extra) else ["encoder=panorama"]  # fast baseline
-    over = ["debug=fast", *enc, "data.name=tiny_test", f"data.root={data_root}", "datamodule.panorama_size=[16,64]",
-            f"paths.output_dir={out}", f"paths.root={out.parent}", "callbacks.recall.grid_queries=2", *extra]
+    over = [
+        "debug=fast",
+        *enc,
+        "data.name=tiny_test",
+        f"data.root={data_root}",
+        "datamodule.panorama_size=[16,64]",
+        f"paths.output_dir={out}",
+        f"paths.root={out.parent}",
+        "callbacks.recall.grid_queries=2",
+        *extra,
+    ]
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         return compose("train", overrides=over)
 
@@ -102,8 +111,9 @@ def test_non_finite_loss_stops_with_step_and_batch(data_root, tmp_path):
 
 def _cli(*args, timeout=120):
     env = dict(os.environ, PYTHONWARNINGS="ignore")
-    return subprocess.run([sys.executable, "-m", "bevpr.train", *args], cwd=REPO, env=env, capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "bevpr.train", *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_cli_typo_names_the_options():
@@ -114,8 +124,19 @@ def test_cli_typo_names_the_options():
 
 @pytest.mark.slow
 def test_multirun_one_folder_per_run(data_root, tmp_path):
-    r = _cli("-m", "debug=fast", "encoder=panorama", "data.name=tiny_test", f"data.root={data_root}", "datamodule.panorama_size=[16,64]",
-             f"paths.root={tmp_path}", "trainer.max_epochs=1", "test_after_fit=false", "seed=1,2", timeout=300)
+    r = _cli(
+        "-m",
+        "debug=fast",
+        "encoder=panorama",
+        "data.name=tiny_test",
+        f"data.root={data_root}",
+        "datamodule.panorama_size=[16,64]",
+        f"paths.root={tmp_path}",
+        "trainer.max_epochs=1",
+        "test_after_fit=false",
+        "seed=1,2",
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     runs = sorted((tmp_path / "multirun").glob("*/*"))
     runs = [p for p in runs if p.is_dir()]
@@ -124,7 +145,16 @@ def test_multirun_one_folder_per_run(data_root, tmp_path):
 
 def test_bev_model_trains_with_yaw_loss_and_reports_yaw_error(data_root, tmp_path):
     out = tmp_path / "bev"
-    m = run_training(_cfg(data_root, out, "encoder=vanilla", "model.bev_channels=16", "trainer.max_epochs=1",
-                          "test_after_fit=false", "trainer.limit_train_batches=4"))
+    m = run_training(
+        _cfg(
+            data_root,
+            out,
+            "encoder=vanilla",
+            "model.bev_channels=16",
+            "trainer.max_epochs=1",
+            "test_after_fit=false",
+            "trainer.limit_train_batches=4",
+        )
+    )
     assert "val/yaw_err_p50" in m or "val/yaw_err_all_p50" in m
     assert _scalars(out, "train/yaw_loss")[-1][1] > 0

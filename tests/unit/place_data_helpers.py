@@ -108,10 +108,18 @@ def write_place_dataset(
             scan = None
             if with_scans:
                 n = int(rng.integers(50, 200))
-                scan = np.concatenate([rng.uniform(-20, 20, (n, 2)), rng.uniform(0, 3, (n, 1)),
-                                       rng.uniform(0, 1, (n, 1))], 1).astype(np.float32)
-            w.add_frame(fid, 1_000_000 * (k * 10_000 + fid), [x, y, 0.0], q.tolist(), region_fn(x),
-                        images=render(world, rig, x, y, yaw), scan=scan)
+                scan = np.concatenate(
+                    [rng.uniform(-20, 20, (n, 2)), rng.uniform(0, 3, (n, 1)), rng.uniform(0, 1, (n, 1))], 1
+                ).astype(np.float32)
+            w.add_frame(
+                fid,
+                1_000_000 * (k * 10_000 + fid),
+                [x, y, 0.0],
+                q.tolist(),
+                region_fn(x),
+                images=render(world, rig, x, y, yaw),
+                scan=scan,
+            )
         w.finalize()
     write_dataset_manifest(root, "tiny_test", list(sessions))
     return root
@@ -119,10 +127,18 @@ def write_place_dataset(
 
 def data_config(root: str | Path, **over) -> dict:
     cfg = {
-        "name": "tiny_test", "root": str(root), "train_sessions": ["db", "query"],
-        "val": {"database": "db", "queries": ["query"]}, "test": {"database": "db", "queries": ["query"]},
-        "positive_radius": 2.0, "negative_radius": 3.0, "revisit_radius": 2.0, "max_points": 128,
-        "bev_range": 32.0, "z_range": [0.0, 8.0], "image_size": [32, 64],
+        "name": "tiny_test",
+        "root": str(root),
+        "train_sessions": ["db", "query"],
+        "val": {"database": "db", "queries": ["query"]},
+        "test": {"database": "db", "queries": ["query"]},
+        "positive_radius": 2.0,
+        "negative_radius": 3.0,
+        "revisit_radius": 2.0,
+        "max_points": 128,
+        "bev_range": 32.0,
+        "z_range": [0.0, 8.0],
+        "image_size": [32, 64],
     }
     cfg.update(over)
     return cfg

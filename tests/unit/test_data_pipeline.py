@@ -63,7 +63,10 @@ def test_random_yaw_is_exact_and_off_at_evaluation(root):
     # reconstruct d from the yaw change and check every transform against it
     yaw0 = float(ds.split.yaw[i])
     d = math.remainder(yaw0 - float(a[keys.YAW]), 2 * math.pi)
-    Rz = torch.tensor([[math.cos(d), -math.sin(d), 0, 0], [math.sin(d), math.cos(d), 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=torch.float64)
+    Rz = torch.tensor(
+        [[math.cos(d), -math.sin(d), 0, 0], [math.sin(d), math.cos(d), 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+        dtype=torch.float64,
+    )
     T0 = torch.from_numpy(ds._calib[ds.split.session_id[i]][2])
     torch.testing.assert_close(a[keys.T_BODY_CAM], (Rz @ T0.double()).float(), atol=1e-5, rtol=0)
     # a map landmark seen through the augmented rig is where the un-augmented rig sees it (images untouched)

@@ -9,8 +9,12 @@ from bevpr.data.sampler import PositivePairBatchSampler
 
 def _two_sessions(n=60):
     rng = np.random.default_rng(0)
-    xy = np.concatenate([np.stack([np.arange(n) * 1.0, np.zeros(n)], 1),
-                         np.stack([np.arange(n) * 1.0 + rng.uniform(-0.3, 0.3, n), np.full(n, 0.5)], 1)])
+    xy = np.concatenate(
+        [
+            np.stack([np.arange(n) * 1.0, np.zeros(n)], 1),
+            np.stack([np.arange(n) * 1.0 + rng.uniform(-0.3, 0.3, n), np.full(n, 0.5)], 1),
+        ]
+    )
     sess = np.repeat([0, 1], n)
     return xy, sess, positives_within(xy, 2.0)
 

@@ -10,8 +10,21 @@ from omegaconf import OmegaConf
 import bevpr  # noqa: F401  (resolvers)
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
-GROUPS = ["data", "backbone", "encoder", "aggregator", "fusion", "lidar", "loss", "optimizer", "scheduler",
-          "trainer", "logger", "callbacks", "debug"]
+GROUPS = [
+    "data",
+    "backbone",
+    "encoder",
+    "aggregator",
+    "fusion",
+    "lidar",
+    "loss",
+    "optimizer",
+    "scheduler",
+    "trainer",
+    "logger",
+    "callbacks",
+    "debug",
+]
 
 
 def _options(group):
@@ -43,8 +56,10 @@ def test_every_group_option_composes(group, option):
         over.append("encoder=panorama")
     cfg = _compose(over)
     res = _resolve(cfg)
-    assert res["model"] == {"num_rings": 40, "num_sectors": 120, "bev_channels": 128, "yaw_temperature": 10.0} or \
-        group == "debug"
+    assert (
+        res["model"] == {"num_rings": 40, "num_sectors": 120, "bev_channels": 128, "yaw_temperature": 10.0}
+        or group == "debug"
+    )
 
 
 def test_defaults_are_the_deformable_dft_method():

@@ -9,20 +9,27 @@ from bevpr.training.mining import batch_hard, pair_masks
 def test_pair_masks_radii():
     pos = torch.tensor([[0.0, 0.0], [1.5, 0.0], [2.5, 0.0], [10.0, 0.0]])
     p, n = pair_masks(pos, 2.0, 3.0)
-    assert p.tolist() == [[False, True, False, False], [True, False, True, False],
-                          [False, True, False, False], [False, False, False, False]]
+    assert p.tolist() == [
+        [False, True, False, False],
+        [True, False, True, False],
+        [False, True, False, False],
+        [False, False, False, False],
+    ]
     assert not p[0, 2] and not n[0, 2]  # 2.5 m: neither positive nor negative
     assert n[0, 3] and n[3, 0] and not n[0, 1]
 
 
 def test_batch_hard_known_answer():
-    d = torch.tensor([
-        [0.0, 0.3, 0.9, 0.2, 0.5],
-        [0.3, 0.0, 0.4, 0.8, 0.1],
-        [0.9, 0.4, 0.0, 0.6, 0.7],
-        [0.2, 0.8, 0.6, 0.0, 0.3],
-        [0.5, 0.1, 0.7, 0.3, 0.0],
-    ], requires_grad=True)
+    d = torch.tensor(
+        [
+            [0.0, 0.3, 0.9, 0.2, 0.5],
+            [0.3, 0.0, 0.4, 0.8, 0.1],
+            [0.9, 0.4, 0.0, 0.6, 0.7],
+            [0.2, 0.8, 0.6, 0.0, 0.3],
+            [0.5, 0.1, 0.7, 0.3, 0.0],
+        ],
+        requires_grad=True,
+    )
     pos = torch.zeros(5, 5, dtype=torch.bool)
     for a, b in [(0, 1), (0, 2), (3, 4)]:
         pos[a, b] = pos[b, a] = True

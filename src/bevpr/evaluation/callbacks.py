@@ -43,14 +43,14 @@ def _radius_key(r: float) -> str:
 
 class RecallCallback(Callback):
     """Args:
-        n_values: N of Recall@N at the revisit radius.
-        radii: radii (metres) for R@1 / R@5 at each radius.
-        revisit_radius: metres; None takes the datamodule's ``revisit_radius``.
-        csv_top_k: retrieved database places listed per query in the test CSV.
-        grid_queries: queries shown in the TensorBoard image grid (0: none).
-        yaw_error: estimate yaw of the top-1 pairs by phase correlation when polar BEVs are output.
-        max_polar_mb: keep polar BEVs (float16, CPU) only up to this size; beyond, skip the yaw error.
-        output_dir: where the test CSV goes (default: the trainer's ``default_root_dir``).
+    n_values: N of Recall@N at the revisit radius.
+    radii: radii (metres) for R@1 / R@5 at each radius.
+    revisit_radius: metres; None takes the datamodule's ``revisit_radius``.
+    csv_top_k: retrieved database places listed per query in the test CSV.
+    grid_queries: queries shown in the TensorBoard image grid (0: none).
+    yaw_error: estimate yaw of the top-1 pairs by phase correlation when polar BEVs are output.
+    max_polar_mb: keep polar BEVs (float16, CPU) only up to this size; beyond, skip the yaw error.
+    output_dir: where the test CSV goes (default: the trainer's ``default_root_dir``).
     """
 
     def __init__(
@@ -92,7 +92,9 @@ class RecallCallback(Callback):
             nbytes = p.numel() * 2
             if self._polar_bytes + nbytes > self.max_polar_bytes:
                 self._polar_dropped, self._polar = True, []
-                log.warning("recall: polar BEVs exceed max_polar_mb=%s; yaw error not evaluated", self.max_polar_bytes / 2**20)
+                log.warning(
+                    "recall: polar BEVs exceed max_polar_mb=%s; yaw error not evaluated", self.max_polar_bytes / 2**20
+                )
             else:
                 self._polar.append(p.detach().to("cpu", torch.float16))
                 self._polar_bytes += nbytes
@@ -145,13 +147,24 @@ class RecallCallback(Callback):
         db = np.array([i for i in split.db_idx if i in pos_in_arrays], dtype=np.int64)
         qs = np.array([i for i in split.query_idx if i in pos_in_arrays], dtype=np.int64)
         if len(db) == 0 or len(qs) == 0:
-            log.warning("%s: no database (%d) or query (%d) descriptors collected; recall skipped", stage, len(db), len(qs))
+            log.warning(
+                "%s: no database (%d) or query (%d) descriptors collected; recall skipped", stage, len(db), len(qs)
+            )
             return
         if len(db) < len(split.db_idx) or len(qs) < len(split.query_idx):
-            log.warning("%s: evaluating on %d/%d database and %d/%d query frames (limited batches)", stage,
-                        len(db), len(split.db_idx), len(qs), len(split.query_idx))
-        revisit = float(self.revisit_radius if self.revisit_radius is not None
-                        else getattr(trainer.datamodule, "revisit_radius", 2.0))
+            log.warning(
+                "%s: evaluating on %d/%d database and %d/%d query frames (limited batches)",
+                stage,
+                len(db),
+                len(split.db_idx),
+                len(qs),
+                len(split.query_idx),
+            )
+        revisit = float(
+            self.revisit_radius
+            if self.revisit_radius is not None
+            else getattr(trainer.datamodule, "revisit_radius", 2.0)
+        )
         dbk = np.array([pos_in_arrays[i] for i in db])
         qk = np.array([pos_in_arrays[i] for i in qs])
         index = FlatL2Index(desc.shape[1])
@@ -190,8 +203,12 @@ class RecallCallback(Callback):
                 metrics[f"{stage}/{key}"] = val
         pl_module.log_dict({k: float(v) for k, v in metrics.items() if not math.isnan(v)}, sync_dist=False)
         self.results[stage] = metrics
-        log.info("%s recall: %s (%.1fs)", stage, ", ".join(f"{k}={v:.3f}" for k, v in metrics.items()),
-                 time.perf_counter() - t0)
+        log.info(
+            "%s recall: %s (%.1fs)",
+            stage,
+            ", ".join(f"{k}={v:.3f}" for k, v in metrics.items()),
+            time.perf_counter() - t0,
+        )
         if trainer.is_global_zero:
             self._image_grid(trainer, stage, dataset, qs, db[nn[:, 0]], correct)
             if stage == "test":
@@ -209,19 +226,42 @@ class RecallCallback(Callback):
         k = min(self.csv_top_k, nn.shape[1])
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["query_id", "session", "frame_id", "x", "y", "yaw", "top_k_db_ids", "top_k_dist_m",
-                        "top_k_desc_dist", "top1_correct", "first_correct_rank", "yaw_err_deg"])
+            w.writerow(
+                [
+                    "query_id",
+                    "session",
+                    "frame_id",
+                    "x",
+                    "y",
+                    "yaw",
+                    "top_k_db_ids",
+                    "top_k_dist_m",
+                    "top_k_desc_dist",
+                    "top1_correct",
+                    "first_correct_rank",
+                    "yaw_err_deg",
+                ]
+            )
             for r, q in enumerate(qs):
                 ids = [split.frame_name(int(db[j])) for j in nn[r, :k]]
                 dm = np.linalg.norm(split.xy[db[nn[r, :k]]] - split.xy[q], axis=1)
                 hits = np.flatnonzero(np.linalg.norm(split.xy[db[nn[r]]] - split.xy[q], axis=1) <= revisit)
-                w.writerow([
-                    split.frame_name(int(q)), split.session_name(int(q)), split.frame_id(int(q)),
-                    f"{split.xy[q, 0]:.3f}", f"{split.xy[q, 1]:.3f}", f"{split.yaw[q]:.5f}",
-                    ";".join(ids), ";".join(f"{v:.3f}" for v in dm), ";".join(f"{v:.5f}" for v in ddist[r, :k]),
-                    int(correct[r]), int(hits[0]) + 1 if len(hits) else "",
-                    "" if yaw_err is None else f"{yaw_err[r]:.3f}",
-                ])
+                w.writerow(
+                    [
+                        split.frame_name(int(q)),
+                        split.session_name(int(q)),
+                        split.frame_id(int(q)),
+                        f"{split.xy[q, 0]:.3f}",
+                        f"{split.xy[q, 1]:.3f}",
+                        f"{split.yaw[q]:.5f}",
+                        ";".join(ids),
+                        ";".join(f"{v:.3f}" for v in dm),
+                        ";".join(f"{v:.5f}" for v in ddist[r, :k]),
+                        int(correct[r]),
+                        int(hits[0]) + 1 if len(hits) else "",
+                        "" if yaw_err is None else f"{yaw_err[r]:.3f}",
+                    ]
+                )
         log.info("wrote %s (%d queries)", path, len(qs))
 
     def _image_grid(self, trainer, stage, dataset, qs, top1, correct) -> None:
@@ -293,8 +333,9 @@ class DataWaitMonitor(Callback):
         share = self._ep_wait / tot if tot > 0 else 0.0
         self.wait += self._ep_wait
         self.compute += self._ep_compute
-        self.history.append({"epoch": trainer.current_epoch, "wait_s": self._ep_wait, "step_s": self._ep_compute,
-                             "share": share})
+        self.history.append(
+            {"epoch": trainer.current_epoch, "wait_s": self._ep_wait, "step_s": self._ep_compute, "share": share}
+        )
         pl_module.log("train/data_wait_share", share, on_epoch=True, on_step=False)
 
     @property
@@ -307,11 +348,21 @@ class DataWaitMonitor(Callback):
             return
         out = Path(self.output_dir or trainer.default_root_dir)
         out.mkdir(parents=True, exist_ok=True)
-        summary = {"data_wait_share": self.share, "wait_s": self.wait, "step_s": self.compute,
-                   "first_batch_wait_s": self.first_wait, "epochs": self.history}
+        summary = {
+            "data_wait_share": self.share,
+            "wait_s": self.wait,
+            "step_s": self.compute,
+            "first_batch_wait_s": self.first_wait,
+            "epochs": self.history,
+        }
         (out / "data_wait.json").write_text(json.dumps(summary, indent=1))
-        log.info("data waiting: %.1f%% of step time (%.1fs of %.1fs; first batches %s s)", 100 * self.share,
-                 self.wait, self.wait + self.compute, [round(w, 2) for w in self.first_wait])
+        log.info(
+            "data waiting: %.1f%% of step time (%.1fs of %.1fs; first batches %s s)",
+            100 * self.share,
+            self.wait,
+            self.wait + self.compute,
+            [round(w, 2) for w in self.first_wait],
+        )
 
 
 __all__ = ["RecallCallback", "DataWaitMonitor", "L"]

@@ -28,17 +28,19 @@ def collect(roots: list[Path]) -> list[dict]:
             m = json.loads(mf.read_text())
             cfg = yaml.safe_load((run / "config.yaml").read_text()) if (run / "config.yaml").is_file() else {}
             wait = json.loads((run / "data_wait.json").read_text()) if (run / "data_wait.json").is_file() else {}
-            rows.append({
-                "run": str(run),
-                "encoder": _short(cfg.get("encoder", {}).get("_target_")),
-                "backbone": cfg.get("backbone", {}).get("name", "?"),
-                "aggregator": _short(cfg.get("aggregator", {}).get("_target_")),
-                "fusion": _short(cfg.get("fusion", {}).get("_target_")),
-                "seed": cfg.get("seed", ""),
-                "epochs": cfg.get("trainer", {}).get("max_epochs", ""),
-                **{k: m.get(k) for k in COLUMNS},
-                "data_wait": wait.get("data_wait_share"),
-            })
+            rows.append(
+                {
+                    "run": str(run),
+                    "encoder": _short(cfg.get("encoder", {}).get("_target_")),
+                    "backbone": cfg.get("backbone", {}).get("name", "?"),
+                    "aggregator": _short(cfg.get("aggregator", {}).get("_target_")),
+                    "fusion": _short(cfg.get("fusion", {}).get("_target_")),
+                    "seed": cfg.get("seed", ""),
+                    "epochs": cfg.get("trainer", {}).get("max_epochs", ""),
+                    **{k: m.get(k) for k in COLUMNS},
+                    "data_wait": wait.get("data_wait_share"),
+                }
+            )
     return rows
 
 

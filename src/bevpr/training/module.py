@@ -38,9 +38,9 @@ def wrap_to_pi(a: torch.Tensor) -> torch.Tensor:
 
 class PlaceRecognitionModule(L.LightningModule):
     """Args:
-        cfg: the composed train config (dict or DictConfig): groups backbone/encoder/aggregator/fusion/
-            lidar, node model, loss {margin, yaw_weight, positive_radius, negative_radius}, optimizer
-            (``_partial_`` target), scheduler (``_partial_`` target + ``interval``, or null).
+    cfg: the composed train config (dict or DictConfig): groups backbone/encoder/aggregator/fusion/
+        lidar, node model, loss {margin, yaw_weight, positive_radius, negative_radius}, optimizer
+        (``_partial_`` target), scheduler (``_partial_`` target + ``interval``, or null).
     """
 
     def __init__(self, cfg: dict | DictConfig):
@@ -104,8 +104,9 @@ class PlaceRecognitionModule(L.LightningModule):
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=B)
         for k in ("triplet_loss", "yaw_loss", "active_triplets", "pos_dist", "neg_dist"):
             self.log(f"train/{k}", res[k], on_step=True, on_epoch=False, batch_size=B)
-        self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], on_step=True, on_epoch=False,
-                 batch_size=B)
+        self.log(
+            "train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], on_step=True, on_epoch=False, batch_size=B
+        )
         return loss
 
     def _eval_step(self, batch: dict) -> dict:
@@ -137,7 +138,7 @@ class PlaceRecognitionModule(L.LightningModule):
 
     # ----------------------------------------------------------------- exact resume
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        name, key, pos, has_gauss, gauss = np.random.get_state()
+        name, key, pos, has_gauss, gauss = np.random.get_state()  # noqa: NPY002 (global state, for exact resume)
         checkpoint["rng_states"] = {  # plain types and tensors only: loadable with weights_only=True
             "torch": torch.get_rng_state(),
             "numpy": [str(name), torch.from_numpy(key.astype(np.int64)), int(pos), int(has_gauss), float(gauss)],
@@ -149,5 +150,5 @@ class PlaceRecognitionModule(L.LightningModule):
         if st:
             torch.set_rng_state(st["torch"])
             name, key, pos, has_gauss, gauss = st["numpy"]
-            np.random.set_state((name, key.numpy().astype(np.uint32), pos, has_gauss, gauss))
+            np.random.set_state((name, key.numpy().astype(np.uint32), pos, has_gauss, gauss))  # noqa: NPY002
             random.setstate(st["python"])
