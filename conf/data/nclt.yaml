@@ -18,6 +18,7 @@ image_size: [224, 384]    # H, W of every converted camera image (upright)
 bev_range: 70.0
 z_range: [-2.0, 20.0]     # body origin is near the ground (the Ladybug sits 1.23 m above it)
 max_points: 30000
+intensity_scale: 0.00392156862745098   # stored intensities are 0..255; the LiDAR encoders see 0..1
 
 # --- regions, in NCLT's own local NED metres (x north, y east), as the paper's release ---
 regions:

@@ -18,6 +18,7 @@ image_size: [320, 640]    # H, W of every converted camera image
 bev_range: 70.0
 z_range: [-3.0, 25.0]     # body origin is the roof-mounted stereo camera, the road is roughly 1.5-2 m below it
 max_points: 35000
+intensity_scale: 0.00392156862745098   # stored intensities are 0..255; the LiDAR encoders see 0..1
 
 # --- regions, in UTM (northing, easting) metres, as the paper's release ---
 regions:

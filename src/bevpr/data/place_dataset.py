@@ -264,6 +264,7 @@ class PlaceDataset(Dataset):
             sample[keys.IMAGE_VALID] = torch.from_numpy(valid)
         if self.load_scans:
             pts = sess.load_scan(f)
+            pts = pts[np.isfinite(pts).all(axis=1)]  # NaN/inf rows must not use up the point budget
             n = len(pts)
             if n > self.max_points:
                 pts = pts[np.sort(rng.choice(n, self.max_points, replace=False))]

@@ -10,6 +10,8 @@ query descriptors among the database ones with an exact ``IndexFlatL2`` and logs
 - ``<stage>/queries_evaluated``, ``<stage>/queries_excluded`` at the revisit radius;
 - ``<stage>/yaw_err_p25|p50|p75`` (degrees; queries whose top-1 is correct), ``<stage>/yaw_err_all_p50``,
   when the model outputs polar BEVs;
+- ``<stage>/branch_<name>/R@1|5`` per fusion branch (e.g. visual, lidar) when the model outputs
+  ``branch_descriptors``;
 - a TensorBoard image grid: queries beside their top-1 retrieval, green border when correct.
 
 At test it also writes ``test_queries.csv`` (one row per query) into the run folder.
@@ -78,6 +80,7 @@ class RecallCallback(Callback):
 
     def _reset(self) -> None:
         self._desc, self._idx, self._polar = [], [], []
+        self._branches: dict[str, list[torch.Tensor]] = {}
         self._polar_bytes = 0
         self._polar_dropped = False
 
@@ -87,6 +90,8 @@ class RecallCallback(Callback):
             return
         self._desc.append(outputs["descriptor"].detach())
         self._idx.append(outputs["index"].detach())
+        for name, d in (outputs.get("branch_descriptors") or {}).items():
+            self._branches.setdefault(name, []).append(d.detach())
         p = outputs.get("polar_bev")
         if p is not None and self.yaw_error and not self._polar_dropped:
             nbytes = p.numel() * 2
@@ -122,26 +127,29 @@ class RecallCallback(Callback):
             self._finish(trainer, pl_module, "test", trainer.datamodule.test_set)
 
     # ----------------------------------------------------------------- evaluation
-    def _gathered(self, pl_module) -> tuple[np.ndarray, np.ndarray, torch.Tensor | None]:
+    def _gathered(self, pl_module) -> tuple[np.ndarray, np.ndarray, torch.Tensor | None, dict[str, np.ndarray]]:
         desc = torch.cat(self._desc)
         idx = torch.cat(self._idx)
         polar = torch.cat(self._polar) if self._polar else None
+        branches = {k: torch.cat(v) for k, v in self._branches.items()}
         trainer = pl_module.trainer
         if trainer.world_size > 1:
             desc = pl_module.all_gather(desc).flatten(0, 1)
             idx = pl_module.all_gather(idx).flatten(0)
+            branches = {k: pl_module.all_gather(v).flatten(0, 1) for k, v in branches.items()}
             if polar is not None:
                 polar = pl_module.all_gather(polar.to(pl_module.device)).flatten(0, 1).cpu()
         desc = desc.float().cpu().numpy()
         idx = idx.cpu().numpy()
         uniq, first = np.unique(idx, return_index=True)  # DistributedSampler pads with repeats
         polar = polar[torch.from_numpy(first)] if polar is not None else None
-        return uniq, desc[first], polar
+        branches = {k: v.float().cpu().numpy()[first] for k, v in branches.items()}
+        return uniq, desc[first], polar, branches
 
     def _finish(self, trainer, pl_module, stage: str, dataset) -> None:
         t0 = time.perf_counter()
         split = dataset.split
-        idx, desc, polar = self._gathered(pl_module)
+        idx, desc, polar, branches = self._gathered(pl_module)
         self._reset()
         pos_in_arrays = {int(i): k for k, i in enumerate(idx)}
         db = np.array([i for i in split.db_idx if i in pos_in_arrays], dtype=np.int64)
@@ -190,6 +198,13 @@ class RecallCallback(Callback):
                 continue
             metrics[f"{stage}/R@1_at_{_radius_key(r)}m"] = rr[1]
             metrics[f"{stage}/R@5_at_{_radius_key(r)}m"] = rr[5]
+        for name, bdesc in branches.items():  # per-branch recall of fusion models
+            bindex = FlatL2Index(bdesc.shape[1])
+            bindex.add(bdesc[dbk])
+            _, bnn = bindex.search(bdesc[qk], min(5, len(db)))
+            br = recall_from_retrieval(bnn, qxy, dbxy, [1, 5], revisit)
+            metrics[f"{stage}/branch_{name}/R@1"] = br[1]
+            metrics[f"{stage}/branch_{name}/R@5"] = br[5]
         top1_dist = np.linalg.norm(dbxy[nn[:, 0]] - qxy, axis=1)
         correct = top1_dist <= revisit
         yaw_err = None

@@ -114,6 +114,8 @@ class PlaceRecognitionModule(L.LightningModule):
         res = {"descriptor": out["descriptor"].detach().float(), "index": batch[keys.INDEX]}
         if "polar_bev" in out:
             res["polar_bev"] = out["polar_bev"].detach()
+        if out.get("branch_descriptors"):
+            res["branch_descriptors"] = {k: v.detach().float() for k, v in out["branch_descriptors"].items()}
         return res
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict:
