@@ -52,9 +52,14 @@ def main() -> None:
     c0 = time.process_time()
     state = build_state(cfg)
     build_cpu = time.process_time() - c0
-    out = {"size": args.size, "rig": args.rig, "image_size": cfg["image_size"], "build_cpu_s": round(build_cpu, 2),
-           "route_length_m": round(float(state.town.route_s[-1]), 1),
-           "frames": {n: len(c.traj.s) for n, c in state.sessions.items()}}
+    out = {
+        "size": args.size,
+        "rig": args.rig,
+        "image_size": cfg["image_size"],
+        "build_cpu_s": round(build_cpu, 2),
+        "route_length_m": round(float(state.town.route_s[-1]), 1),
+        "frames": {n: len(c.traj.s) for n, c in state.sessions.items()},
+    }
     total = sum(out["frames"].values())
     cpu = []
     for n, ctx in state.sessions.items():
@@ -63,13 +68,15 @@ def main() -> None:
             render_frame(state, n, int(i))
             cpu.append(time.process_time() - c)
     per = float(np.mean(cpu))
-    out.update({
-        "cpu_s_per_frame": round(per, 4),
-        "frames_per_cpu_s": round(1 / per, 2),
-        "projected_wall_s": round((total * per) / args.cores + build_cpu, 1),
-        "projected_on_cores": args.cores,
-        "load_avg_1min": os.getloadavg()[0],
-    })
+    out.update(
+        {
+            "cpu_s_per_frame": round(per, 4),
+            "frames_per_cpu_s": round(1 / per, 2),
+            "projected_wall_s": round((total * per) / args.cores + build_cpu, 1),
+            "projected_on_cores": args.cores,
+            "load_avg_1min": os.getloadavg()[0],
+        }
+    )
     if args.full:
         with tempfile.TemporaryDirectory() as tmp:
             c_self, c_kids, t = time.process_time(), children_cpu(), time.perf_counter()
@@ -77,8 +84,13 @@ def main() -> None:
             wall = time.perf_counter() - t
             cpu_all = (time.process_time() - c_self) + (children_cpu() - c_kids)
             size = sum(p.stat().st_size for p in (Path(tmp) / "ds").rglob("*") if p.is_file())
-        out["full"] = {**stats, "wall_s": round(wall, 1), "cpu_s": round(cpu_all, 1),
-                       "cpu_over_cores_s": round(cpu_all / args.cores, 1), "dataset_mb": round(size / 2**20, 1)}
+        out["full"] = {
+            **stats,
+            "wall_s": round(wall, 1),
+            "cpu_s": round(cpu_all, 1),
+            "cpu_over_cores_s": round(cpu_all / args.cores, 1),
+            "dataset_mb": round(size / 2**20, 1),
+        }
     print(json.dumps(out, indent=1))
 
 

@@ -20,8 +20,17 @@ CONF = str(Path(__file__).resolve().parents[2] / "conf")
 
 def compose_prepare(tmp_path, *overrides):
     with initialize_config_dir(CONF, version_base="1.3"):
-        return compose("prepare", overrides=["data=synthetic", f"data.root={tmp_path}", "data.world.size=tiny",
-                                             "data.image_size=[24,48]", "data.world.lidar.beams=16", *overrides])
+        return compose(
+            "prepare",
+            overrides=[
+                "data=synthetic",
+                f"data.root={tmp_path}",
+                "data.world.size=tiny",
+                "data.image_size=[24,48]",
+                "data.world.lidar.beams=16",
+                *overrides,
+            ],
+        )
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +113,12 @@ def test_cache_reused_and_incomplete_regenerated(tiny, monkeypatch):
 def test_overrides_change_the_cache_key(tmp_path):
     base = compose_prepare(tmp_path)
     keys = {dataset_dir(base.data)}
-    for ov in ("data.seed=5", "data.rig=nclt_like", "data.image_size=[32,64]", "data.world.sessions.query.reversed_fraction=0.5"):
+    for ov in (
+        "data.seed=5",
+        "data.rig=nclt_like",
+        "data.image_size=[32,64]",
+        "data.world.sessions.query.reversed_fraction=0.5",
+    ):
         keys.add(dataset_dir(compose_prepare(tmp_path, ov).data))
     assert len(keys) == 5
     assert dataset_dir(compose_prepare(tmp_path / "other").data).parent == tmp_path / "other"

@@ -97,8 +97,15 @@ def test_injected_extrinsic_error_moves_pixel_as_projection_predicts():
 
 def test_lidar_beam_hits_wall_at_known_distance():
     wall = _box_scene((10.0, -20.0, -10.0), (10.5, 20.0, 10.0))  # no ground: the wall extends below z = 0
-    cfg = {"beams": 3, "vfov_deg": [-10.0, 10.0], "azimuth_resolution_deg": 1.0, "max_range": 60.0,
-           "min_range": 0.5, "range_noise": 0.0, "height": 1.9}
+    cfg = {
+        "beams": 3,
+        "vfov_deg": [-10.0, 10.0],
+        "azimuth_resolution_deg": 1.0,
+        "max_range": 60.0,
+        "min_range": 0.5,
+        "range_noise": 0.0,
+        "height": 1.9,
+    }
     T = np.eye(4)
     T[2, 3] = 1.9
     pts = render_lidar(wall, _textures(), Appearance(), T, cfg, rng=None)

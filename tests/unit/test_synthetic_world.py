@@ -27,7 +27,9 @@ def default_plan():
     cfg = synthetic_config(data_cfg())
     w = cfg["world"]
     town = build_town(w, cfg["seed"])
-    trajs = {n: plan_trajectory(town, s, w, np.random.default_rng([0, k])) for k, (n, s) in enumerate(w["sessions"].items())}
+    trajs = {
+        n: plan_trajectory(town, s, w, np.random.default_rng([0, k])) for k, (n, s) in enumerate(w["sessions"].items())
+    }
     return cfg, town, trajs
 
 

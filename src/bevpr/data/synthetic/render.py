@@ -107,7 +107,9 @@ def _surface_samples(scene: Scene) -> list[np.ndarray]:
         out.append(np.concatenate([np.c_[p, np.full(12, z0)], np.c_[p, np.full(12, z1)]]))
     e = scene.ellipsoids
     el = np.array([-0.6, 0.0, 0.6])
-    sph = np.concatenate([np.c_[np.cos(a) * ring, np.full(12, np.sin(a))] for a in el] + [np.array([[0, 0, 1], [0, 0, -1]])])
+    sph = np.concatenate(
+        [np.c_[np.cos(a) * ring, np.full(12, np.sin(a))] for a in el] + [np.array([[0, 0, 1], [0, 0, -1]])]
+    )
     for cc, rr in zip(e.c, e.radii):
         out.append(cc[None] + sph * rr[None])
     return out

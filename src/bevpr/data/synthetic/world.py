@@ -468,8 +468,9 @@ def _paint_ground(rng, roads, nodes, cells, xr, yr, half, sw, res) -> GroundMap:
     jc, ic = np.meshgrid(np.arange(W // f + 2), np.arange(H // f + 2))
     xc, yc = xr[0] + jc * f * res, yr[0] + ic * f * res
     smooth = 0.55 * value_noise2(xc, yc, 3.0, seed) + 0.25 * value_noise2(xc, yc, 0.7, seed + 1)
-    smooth = cv2.resize(smooth.astype(np.float32), (f * smooth.shape[1], f * smooth.shape[0]),
-                        interpolation=cv2.INTER_LINEAR)[:H, :W]
+    smooth = cv2.resize(
+        smooth.astype(np.float32), (f * smooth.shape[1], f * smooth.shape[0]), interpolation=cv2.INTER_LINEAR
+    )[:H, :W]
     jj, ii = np.meshgrid(np.arange(W, dtype=np.int32), np.arange(H, dtype=np.int32))
     noise = smooth + 0.2 * hash01(jj, ii, seed=seed)
     return GroundMap(cls=cls, noise=(noise * 255).astype(np.uint8), x0=xr[0], y0=yr[0], res=res)
