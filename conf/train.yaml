@@ -4,7 +4,7 @@
 # synthetic world, CPU; the panorama-GeM baseline is encoder=panorama.
 defaults:
   - data: synthetic
-  - backbone: resnet18
+  - backbone: tiny                      # CPU default; the paper uses resnet50 (backbone=resnet50 backbone.pretrained=true)
   - encoder: deformable
   - aggregator: by_encoder_${encoder}   # gem for encoder=panorama, dft for the BEV encoders
   - fusion: none

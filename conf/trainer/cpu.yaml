@@ -2,9 +2,9 @@
 _target_: lightning.pytorch.Trainer
 accelerator: cpu
 devices: 1
-max_epochs: 8
-max_time: "00:00:10:00"          # DD:HH:MM:SS cap on training (then the best checkpoint is tested): keeps the
-                                 # default CPU run <= 15 min with world generation; null: run all max_epochs
+max_epochs: 3                    # the default synthetic run (tiny backbone, deformable + DFT): ~9 min on 2 cores
+max_time: null                   # DD:HH:MM:SS cap on training (then the best checkpoint is tested); a cap makes the
+                                 # result depend on machine speed, so the default trains a fixed number of epochs
 precision: 32-true
 log_every_n_steps: 5
 num_sanity_val_steps: 0
