@@ -151,9 +151,10 @@ class RecallCallback(Callback):
         split = dataset.split
         idx, desc, polar, branches = self._gathered(pl_module)
         self._reset()
-        pos_in_arrays = {int(i): k for k, i in enumerate(idx)}
-        db = np.array([i for i in split.db_idx if i in pos_in_arrays], dtype=np.int64)
-        qs = np.array([i for i in split.query_idx if i in pos_in_arrays], dtype=np.int64)
+        # idx is sorted and unique (np.unique): membership and positions by vectorized search
+        db = np.asarray(split.db_idx, dtype=np.int64)
+        qs = np.asarray(split.query_idx, dtype=np.int64)
+        db, qs = db[np.isin(db, idx)], qs[np.isin(qs, idx)]
         if len(db) == 0 or len(qs) == 0:
             log.warning(
                 "%s: no database (%d) or query (%d) descriptors collected; recall skipped", stage, len(db), len(qs)
@@ -173,8 +174,8 @@ class RecallCallback(Callback):
             if self.revisit_radius is not None
             else getattr(trainer.datamodule, "revisit_radius", 2.0)
         )
-        dbk = np.array([pos_in_arrays[i] for i in db])
-        qk = np.array([pos_in_arrays[i] for i in qs])
+        dbk = np.searchsorted(idx, db)
+        qk = np.searchsorted(idx, qs)
         index = FlatL2Index(desc.shape[1])
         index.add(desc[dbk])
         n1p = one_percent_n(len(db))
