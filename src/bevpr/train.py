@@ -2,7 +2,8 @@
 
 The run folder (``hydra.run.dir``; one per job in a multirun) receives ``config.yaml`` (the resolved
 config), ``checkpoints/{best,last}.ckpt`` (best on ``val/R@1``), TensorBoard logs under
-``tensorboard/``, ``data_wait.json``, and after the test ``test_queries.csv`` / ``test_metrics.json``.
+``tensorboard/``, ``data_wait.json``, and after the test ``test_queries.csv`` / ``test_metrics.json`` /
+``test_summary.json`` (:mod:`bevpr.reporting.run_files`).
 """
 
 from __future__ import annotations
@@ -86,6 +87,9 @@ def run_training(cfg: DictConfig) -> dict:
             if isinstance(cb, L.pytorch.callbacks.ModelCheckpoint) and cb.monitor and cb.best_model_path:
                 best = cb.best_model_path
         res = trainer.test(module, datamodule=datamodule, ckpt_path=best or None, weights_only=False)
+        from bevpr.reporting.run_files import write_recall_results
+
+        write_recall_results(trainer, output_dir, ("test",))  # test_metrics.json, test_summary.json, test_queries.csv
         if res:
             metrics.update({k: float(v) for k, v in res[0].items()})
     if logger is not None and hasattr(logger, "log_hyperparams"):

@@ -3,8 +3,12 @@
 - train: train-region frames of ``data.train_sessions``; positives within ``positive_radius``
   (KD-tree, once), batches of positive pairs (:class:`PositivePairBatchSampler`), augmentation on.
 - val: val-region frames of ``data.val.database`` (database) and ``data.val.queries`` (queries), for
-  checkpoint selection.
+  checkpoint selection (on the first query session).
 - test: test-region frames of ``data.test.database`` / ``data.test.queries``; used only by ``test``.
+  Each query session is evaluated on its own against the database; the first is the main one.
+
+A stage reads only the sessions it uses (``fit``: train sessions and val; ``test``: the test database and
+queries), so benchmarking held-out sessions never renders or reads the training world's others.
 
 Evaluation loaders iterate over one :class:`Split` (database frames first, then queries); the
 recall callback sorts descriptors back by ``batch["index"]``.
@@ -31,13 +35,21 @@ from bevpr.data.sampler import PositivePairBatchSampler
 log = logging.getLogger(__name__)
 
 
-def resolve_dataset_root(data: dict) -> Path:
-    """Dataset root for a data config: the synthetic world is generated on first use; any other
-    dataset must have been prepared (``python -m bevpr.prepare data=<name>``)."""
+def resolve_dataset_root(
+    data: dict, sessions: Sequence[str] | None = None, regions: Sequence[str] | None = None
+) -> Path:
+    """Dataset root for a data config: the synthetic world is generated on first use (only the named
+    sessions / regions where the generator renders lazily); any other dataset must have been prepared
+    (``python -m bevpr.prepare data=<name>``)."""
     if data.get("name") == "synthetic":
+        import inspect
+
         from bevpr.data.synthetic import ensure_synthetic
 
-        return Path(ensure_synthetic(OmegaConf.create(data) if not isinstance(data, DictConfig) else data))
+        cfg = OmegaConf.create(data) if not isinstance(data, DictConfig) else data
+        params = inspect.signature(ensure_synthetic).parameters
+        kw = {k: list(v) for k, v in (("sessions", sessions), ("regions", regions)) if v is not None and k in params}
+        return Path(ensure_synthetic(cfg, **kw))
     root = Path(str(data["root"]))
     if not (root / "dataset.json").is_file():
         raise PlaceDatasetError(
@@ -45,6 +57,41 @@ def resolve_dataset_root(data: dict) -> Path:
             f"`python -m bevpr.prepare data={data.get('name', '<name>')}` first, or set data.root"
         )
     return root
+
+
+def known_sessions(data: dict, root: Path | None = None) -> list[str]:
+    """The session names a data config can use: the synthetic world's ``data.world.sessions`` (and
+    ``extra_queries``), or a prepared dataset's manifest."""
+    if data.get("name") == "synthetic":
+        from bevpr.data.synthetic import synthetic_config
+
+        return list(synthetic_config(data)["world"]["sessions"])
+    from bevpr.data.format import read_dataset_manifest
+
+    return list(read_dataset_manifest(root if root is not None else Path(str(data["root"])))["sessions"])
+
+
+def eval_spec(data: dict, part: str) -> tuple[str, list[str]]:
+    """(database session, query sessions) of ``data.<part>`` (val / test); ``queries`` may be one name."""
+    spec = data.get(part) or {}
+    db, queries = spec.get("database"), spec.get("queries")
+    if isinstance(queries, str):
+        queries = [queries]
+    if not db or not queries:
+        raise PlaceDatasetError(
+            f"data.{part} must name a database session and a list of query sessions, e.g. "
+            f"{{database: db, queries: [query]}}; got {spec}"
+        )
+    return str(db), [str(q) for q in queries]
+
+
+def check_sessions(data: dict, part: str, known: Sequence[str]) -> None:
+    """Clear error for a session of ``data.<part>`` that the dataset does not have."""
+    db, queries = eval_spec(data, part)
+    for key, names in ((f"data.{part}.database", [db]), (f"data.{part}.queries", queries)):
+        for n in names:
+            if n not in known:
+                raise PlaceDatasetError(f"{key}: unknown session '{n}'; the dataset's sessions are {list(known)}")
 
 
 def _worker_init(_):
@@ -119,25 +166,44 @@ class PlaceDataModule(L.LightningDataModule):
         self.train_positives = None
 
     # ------------------------------------------------------------------ setup
-    def _read_sessions(self) -> dict:
-        if self.sessions is None:
-            root = Path(self.root_override) if self.root_override else resolve_dataset_root(self.data)
-            names = set(self.data.get("train_sessions", []))
+    def _needs(self, stage: str | None) -> tuple[list[str], list[str]]:
+        """(sessions, regions) a stage reads: fit = train sessions + val; validate = val; test = test."""
+        names, regions = [], []
+        if stage in (None, "fit"):
+            names += list(self.data.get("train_sessions", []))
+            regions.append("train")
+        for part, stages in (("val", (None, "fit", "validate")), ("test", (None, "test"))):
+            if stage in stages:
+                db, queries = eval_spec(self.data, part)
+                names += [db, *queries]
+                regions.append(part)
+        return list(dict.fromkeys(names)), regions
+
+    def _read_sessions(self, stage: str | None = None) -> dict:
+        """Read (and for the synthetic world, render when needed) the sessions a stage uses."""
+        names, regions = self._needs(stage)
+        if self.root_override is None and self.data.get("name") == "synthetic":
+            known = known_sessions(self.data)
             for part in ("val", "test"):
-                spec = self.data.get(part) or {}
-                if spec.get("database"):
-                    names.add(spec["database"])
-                names.update(spec.get("queries", []) or [])
+                if part in regions:
+                    check_sessions(self.data, part, known)
+        self.sessions = dict(self.sessions or {})
+        missing = [n for n in names if n not in self.sessions]
+        if missing:
+            root = Path(self.root_override) if self.root_override else resolve_dataset_root(self.data, names, regions)
+            if self.data.get("name") != "synthetic" or self.root_override:
+                known = known_sessions(self.data, root)
+                for part in ("val", "test"):
+                    if part in regions:
+                        check_sessions(self.data, part, known)
             self.root = root
-            self.sessions = read_dataset(root, sorted(names))
+            self.sessions.update(read_dataset(root, missing))
         return self.sessions
 
     def _eval_split(self, part: str, region: str) -> Split:
-        spec = self.data.get(part) or {}
-        if not spec.get("database") or not spec.get("queries"):
-            raise PlaceDatasetError(f"data.{part} must name a database session and a list of query sessions")
-        s = self._read_sessions()
-        return eval_split(part, s[spec["database"]], [s[q] for q in spec["queries"]], region, self.revisit_radius)
+        db, queries = eval_spec(self.data, part)
+        s = self._read_sessions("validate" if part == "val" else "test")
+        return eval_split(part, s[db], [s[q] for q in queries], region, self.revisit_radius)
 
     def _dataset(self, split: Split, train: bool) -> PlaceDataset:
         aug = None
@@ -163,7 +229,7 @@ class PlaceDataModule(L.LightningDataModule):
         )
 
     def setup(self, stage: str | None = None) -> None:
-        s = self._read_sessions()
+        s = self._read_sessions(stage)
         if stage in (None, "fit") and self.train_set is None:
             names = list(self.data.get("train_sessions", []))
             if not names:

@@ -3,23 +3,20 @@
 :class:`RecallCallback` collects the descriptors (and polar BEVs for the yaw error) that the
 module's ``validation_step`` / ``test_step`` return with their split indices, gathers them across
 DDP ranks (evaluation samplers pad and interleave: duplicates are dropped by index), searches the
-query descriptors among the database ones with an exact ``IndexFlatL2`` and logs (DESIGN.md keys):
+evaluates each query session of the split against the database
+(:func:`bevpr.evaluation.split_eval.evaluate_split`) and logs, per query session ``<s>``,
+``<stage>/<s>/<key>`` for the keys of :mod:`bevpr.evaluation.retrieval` (``R@1|5|10|25``, ``R@1%``,
+``R@1_at_<r>m``, ``queries_evaluated``, ``yaw_err_p50``, ``branch_<name>/R@1``, ...), and the main (first)
+session's also as ``<stage>/<key>`` (what checkpoints monitor: ``val/R@1``). With TensorBoard it adds an
+image grid: queries beside their top-1 retrieval, green border when correct.
 
-- ``<stage>/R@1|5|10|25`` and ``<stage>/R@1%`` at the revisit radius;
-- ``<stage>/R@1_at_<r>m``, ``<stage>/R@5_at_<r>m`` at each radius r (query set re-filtered at r);
-- ``<stage>/queries_evaluated``, ``<stage>/queries_excluded`` at the revisit radius;
-- ``<stage>/yaw_err_p25|p50|p75`` (degrees; queries whose top-1 is correct), ``<stage>/yaw_err_all_p50``,
-  when the model outputs polar BEVs;
-- ``<stage>/branch_<name>/R@1|5`` per fusion branch (e.g. visual, lidar) when the model outputs
-  ``branch_descriptors``;
-- a TensorBoard image grid: queries beside their top-1 retrieval, green border when correct.
-
-At test it also writes ``test_queries.csv`` (one row per query) into the run folder.
+It writes no file: the per-session evaluations stay in ``evaluations[stage]`` and the entry points write
+``test_metrics.json`` / ``test_summary.json`` / ``test_queries.csv`` with
+:func:`bevpr.reporting.run_files.write_stage_files`.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -32,15 +29,10 @@ import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback
 
-from bevpr.evaluation.index import FlatL2Index
-from bevpr.evaluation.recall import one_percent_n, recall_from_retrieval
-from bevpr.evaluation.yaw_error import estimate_pair_yaws, yaw_error_summary, yaw_errors_deg
+from bevpr.evaluation.retrieval import flat_metrics
+from bevpr.evaluation.split_eval import evaluate_split
 
 log = logging.getLogger(__name__)
-
-
-def _radius_key(r: float) -> str:
-    return f"{r:g}"
 
 
 class RecallCallback(Callback):
@@ -48,11 +40,11 @@ class RecallCallback(Callback):
     n_values: N of Recall@N at the revisit radius.
     radii: radii (metres) for R@1 / R@5 at each radius.
     revisit_radius: metres; None takes the datamodule's ``revisit_radius``.
-    csv_top_k: retrieved database places listed per query in the test CSV.
+    csv_top_k: retrieved database places kept per query (the per-query table / test CSV).
     grid_queries: queries shown in the TensorBoard image grid (0: none).
     yaw_error: estimate yaw of the top-1 pairs by phase correlation when polar BEVs are output.
     max_polar_mb: keep polar BEVs (float16, CPU) only up to this size; beyond, skip the yaw error.
-    output_dir: where the test CSV goes (default: the trainer's ``default_root_dir``).
+    output_dir: unused (kept so that older configs load); files are written by the entry points.
     """
 
     def __init__(
@@ -75,7 +67,8 @@ class RecallCallback(Callback):
         self.yaw_error = yaw_error
         self.max_polar_bytes = float(max_polar_mb) * 2**20
         self.output_dir = output_dir
-        self.results: dict[str, dict] = {}
+        self.results: dict[str, dict] = {}  # stage -> flat metrics of its last evaluation
+        self.evaluations: dict[str, dict] = {}  # stage -> {session: SessionEval} (written by bevpr.reporting)
         self._reset()
 
     def _reset(self) -> None:
@@ -148,137 +141,43 @@ class RecallCallback(Callback):
 
     def _finish(self, trainer, pl_module, stage: str, dataset) -> None:
         t0 = time.perf_counter()
-        split = dataset.split
         idx, desc, polar, branches = self._gathered(pl_module)
         self._reset()
-        # idx is sorted and unique (np.unique): membership and positions by vectorized search
-        db = np.asarray(split.db_idx, dtype=np.int64)
-        qs = np.asarray(split.query_idx, dtype=np.int64)
-        db, qs = db[np.isin(db, idx)], qs[np.isin(qs, idx)]
-        if len(db) == 0 or len(qs) == 0:
-            log.warning(
-                "%s: no database (%d) or query (%d) descriptors collected; recall skipped", stage, len(db), len(qs)
-            )
-            return
-        if len(db) < len(split.db_idx) or len(qs) < len(split.query_idx):
-            log.warning(
-                "%s: evaluating on %d/%d database and %d/%d query frames (limited batches)",
-                stage,
-                len(db),
-                len(split.db_idx),
-                len(qs),
-                len(split.query_idx),
-            )
         revisit = float(
             self.revisit_radius
             if self.revisit_radius is not None
             else getattr(trainer.datamodule, "revisit_radius", 2.0)
         )
-        dbk = np.searchsorted(idx, db)
-        qk = np.searchsorted(idx, qs)
-        index = FlatL2Index(desc.shape[1])
-        index.add(desc[dbk])
-        n1p = one_percent_n(len(db))
-        k = min(max(self.n_values + [n1p, self.csv_top_k, 5]), len(db))
-        ddist, nn = index.search(desc[qk], k)  # nn indexes into db
-        qxy, dbxy = split.xy[qs], split.xy[db]
-        metrics: dict[str, float] = {}
-        try:
-            main = recall_from_retrieval(nn, qxy, dbxy, self.n_values + [n1p], revisit)
-        except ValueError as e:
-            raise ValueError(f"{stage}: {e}") from e
-        for n in self.n_values:
-            metrics[f"{stage}/R@{n}"] = main[n]
-        metrics[f"{stage}/R@1%"] = main[n1p]
-        metrics[f"{stage}/queries_evaluated"] = float(main.evaluated)
-        metrics[f"{stage}/queries_excluded"] = float(main.excluded)
-        for r in self.radii:
-            try:
-                rr = recall_from_retrieval(nn, qxy, dbxy, [1, 5], r)
-            except ValueError:
-                continue
-            metrics[f"{stage}/R@1_at_{_radius_key(r)}m"] = rr[1]
-            metrics[f"{stage}/R@5_at_{_radius_key(r)}m"] = rr[5]
-        for name, bdesc in branches.items():  # per-branch recall of fusion models
-            bindex = FlatL2Index(bdesc.shape[1])
-            bindex.add(bdesc[dbk])
-            _, bnn = bindex.search(bdesc[qk], min(5, len(db)))
-            br = recall_from_retrieval(bnn, qxy, dbxy, [1, 5], revisit)
-            metrics[f"{stage}/branch_{name}/R@1"] = br[1]
-            metrics[f"{stage}/branch_{name}/R@5"] = br[5]
-        top1_dist = np.linalg.norm(dbxy[nn[:, 0]] - qxy, axis=1)
-        correct = top1_dist <= revisit
-        yaw_err = None
-        if polar is not None and len(polar) == len(idx):
-            est = estimate_pair_yaws(polar[torch.from_numpy(qk)], polar[torch.from_numpy(dbk[nn[:, 0]])])
-            yaw_err = yaw_errors_deg(est, split.yaw[qs], split.yaw[db[nn[:, 0]]])
-            from bevpr.evaluation.recall import has_true_match
-
-            has_match = has_true_match(qxy, dbxy, revisit)
-            for key, val in yaw_error_summary(yaw_err[correct], yaw_err[has_match]).items():
-                metrics[f"{stage}/{key}"] = val
+        evals = evaluate_split(
+            dataset.split,
+            idx,
+            desc,
+            polar=polar if polar is not None and len(polar) == len(idx) else None,
+            branches=branches,
+            n_values=self.n_values,
+            radii=self.radii,
+            revisit_radius=revisit,
+            top_k=self.csv_top_k,
+            stage=stage,
+        )
+        if not evals:
+            return
+        metrics = flat_metrics(stage, evals)
         pl_module.log_dict({k: float(v) for k, v in metrics.items() if not math.isnan(v)}, sync_dist=False)
         self.results[stage] = metrics
+        self.evaluations[stage] = evals
         log.info(
-            "%s recall: %s (%.1fs)",
+            "%s recall (%.1fs): %s",
             stage,
-            ", ".join(f"{k}={v:.3f}" for k, v in metrics.items()),
             time.perf_counter() - t0,
+            "; ".join(
+                f"{name}: R@1 {ev.result.counts['R@1'][0]}/{ev.result.counts['R@1'][1]}" for name, ev in evals.items()
+            ),
         )
         if trainer.is_global_zero:
-            self._image_grid(trainer, stage, dataset, qs, db[nn[:, 0]], correct)
-            if stage == "test":
-                self._write_csv(trainer, split, qs, db, nn, ddist, correct, revisit, yaw_err)
-                out = self._out_dir(trainer)
-                (out / "test_metrics.json").write_text(json.dumps(metrics, indent=1))
-
-    def _out_dir(self, trainer) -> Path:
-        out = Path(self.output_dir or trainer.default_root_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        return out
-
-    def _write_csv(self, trainer, split, qs, db, nn, ddist, correct, revisit, yaw_err) -> None:
-        path = self._out_dir(trainer) / "test_queries.csv"
-        k = min(self.csv_top_k, nn.shape[1])
-        with open(path, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(
-                [
-                    "query_id",
-                    "session",
-                    "frame_id",
-                    "x",
-                    "y",
-                    "yaw",
-                    "top_k_db_ids",
-                    "top_k_dist_m",
-                    "top_k_desc_dist",
-                    "top1_correct",
-                    "first_correct_rank",
-                    "yaw_err_deg",
-                ]
-            )
-            for r, q in enumerate(qs):
-                ids = [split.frame_name(int(db[j])) for j in nn[r, :k]]
-                dm = np.linalg.norm(split.xy[db[nn[r, :k]]] - split.xy[q], axis=1)
-                hits = np.flatnonzero(np.linalg.norm(split.xy[db[nn[r]]] - split.xy[q], axis=1) <= revisit)
-                w.writerow(
-                    [
-                        split.frame_name(int(q)),
-                        split.session_name(int(q)),
-                        split.frame_id(int(q)),
-                        f"{split.xy[q, 0]:.3f}",
-                        f"{split.xy[q, 1]:.3f}",
-                        f"{split.yaw[q]:.5f}",
-                        ";".join(ids),
-                        ";".join(f"{v:.3f}" for v in dm),
-                        ";".join(f"{v:.5f}" for v in ddist[r, :k]),
-                        int(correct[r]),
-                        int(hits[0]) + 1 if len(hits) else "",
-                        "" if yaw_err is None else f"{yaw_err[r]:.3f}",
-                    ]
-                )
-        log.info("wrote %s (%d queries)", path, len(qs))
+            main = next(iter(evals.values()))
+            top1 = main.db_index[main.result.queries["top_k"][:, 0]]
+            self._image_grid(trainer, stage, dataset, main.query_index, top1, main.result.queries["top1_correct"])
 
     def _image_grid(self, trainer, stage, dataset, qs, top1, correct) -> None:
         if self.grid_queries <= 0:
