@@ -133,6 +133,34 @@ def test_checkpoint_errors_name_the_path_and_what_was_expected(tmp_path):
         load_checkpoint(tmp_path)
 
 
+def test_loader_needs_no_pretrained_weights_file(world, tmp_path):
+    """A model trained from pretrained weights (backbone.pretrained=true) is rebuilt from the checkpoint
+    alone: building its config directly needs the weights file, the loader does not."""
+    from omegaconf import OmegaConf
+
+    from bevpr.inference import load_place_model
+    from bevpr.models.build import build_place_model
+
+    cfg = train_cfg(world.parent, *EQUIVARIANT_VANILLA)
+    p = save_checkpoint(cfg, tmp_path / "pre.ckpt")
+    ck = torch.load(p, weights_only=False)
+    ck["hyper_parameters"]["cfg"]["backbone"].update(pretrained=True, weights_path=str(tmp_path / "gone.pth"))
+    torch.save(ck, p)
+    with pytest.raises(Exception, match="pretrained"):  # hydra wraps the backbone's error
+        build_place_model(OmegaConf.create(ck["hyper_parameters"]["cfg"]))
+    loaded = load_place_model(p)
+    assert loaded.path == p and loaded.cfg["backbone"]["pretrained"] is True and not loaded.model.training
+    ref = {k[len("model.") :]: v for k, v in ck["state_dict"].items() if k.startswith("model.")}
+    assert all(torch.equal(v, ref[k]) for k, v in loaded.model.state_dict().items())
+
+
+def test_truncated_checkpoint_is_a_clear_error(ckpt, tmp_path):
+    cut = tmp_path / "cut.ckpt"
+    cut.write_bytes(Path(ckpt).read_bytes()[:5000])
+    with pytest.raises(CheckpointError, match=r"cut\.ckpt: cannot be read as a torch checkpoint \(truncated"):
+        Localizer.from_checkpoint(cut)
+
+
 # ------------------------------------------------------------------------------------------------ map
 def test_database_frames_localize_to_themselves(loc):
     m = loc.map

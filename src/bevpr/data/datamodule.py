@@ -162,6 +162,11 @@ class PlaceDataModule(L.LightningDataModule):
             seed=self.seed,
         )
 
+    def dataset(self, split: Split, train: bool = False) -> PlaceDataset:
+        """A :class:`PlaceDataset` over any split with this datamodule's input pipeline (the model-input
+        contract: image size, panorama, LiDAR); localization builds its map and query sets through it."""
+        return self._dataset(split, train)
+
     def setup(self, stage: str | None = None) -> None:
         s = self._read_sessions()
         if stage in (None, "fit") and self.train_set is None:

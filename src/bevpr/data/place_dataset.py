@@ -66,7 +66,10 @@ class Split:
         return self.sessions[self.session_id[i]].name
 
 
-def _region_frames(session: Session, region: str) -> np.ndarray:
+def _region_frames(session: Session, region: str | None) -> np.ndarray:
+    """Frame rows of ``region``; every frame for region None or "all" (localization maps, query sessions)."""
+    if region in (None, "", "all"):
+        return np.arange(len(session))
     return np.flatnonzero(session.regions == region)
 
 
