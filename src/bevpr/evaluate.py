@@ -1,15 +1,18 @@
 """``python -m bevpr.evaluate ckpt_path=<ckpt>`` (``bevpr-evaluate``): evaluate a checkpoint.
 
-The model and data config come from the checkpoint (its hyper-parameters are the resolved train
-config); ``data.*`` and ``datamodule.*`` given on the command line override them. Writes
-``test_queries.csv`` and ``test_metrics.json`` (or only the metrics for ``split=val``) into the
-evaluation run folder and prints the recalls.
+The model and data config come from the checkpoint (its resolved train config); ``data.*`` and
+``datamodule.*`` given on the command line override the checkpoint's, typed as for training
+(``data.seed=7 data.test.queries=[query,night]``); a key the checkpoint's config lacks is refused
+unless added with ``+`` (``+data.key=value``). Writes ``<split>_metrics.json``, ``<split>_summary.json``
+(k/n and 95% intervals) and ``<split>_queries.csv`` into the run folder (``bevpr.reporting.run_files``).
 """
 
 from __future__ import annotations
 
-import json
 import logging
+import re
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import hydra
@@ -22,47 +25,127 @@ import bevpr  # noqa: F401  (registers OmegaConf resolvers)
 
 log = logging.getLogger(__name__)
 
+CKPT_CONFIG_GROUPS = ("data", "datamodule")  # command-line keys merged into the checkpoint's config
+_PLAIN = re.compile(rf"^({'|'.join(CKPT_CONFIG_GROUPS)})\.[^=]+=")
 
-def load_module(ckpt_path: str | Path):
-    """The :class:`PlaceRecognitionModule` of a checkpoint (weights and config); CPU tensors."""
+
+def load_module(ckpt_path: str | Path) -> tuple[L.LightningModule, dict]:
+    """(LightningModule for ``trainer.test``, the checkpoint's resolved train config) of a checkpoint.
+
+    The model is rebuilt from the checkpoint alone by :func:`bevpr.inference.checkpoint.load_place_model`
+    (no pretrained backbone weights needed); errors name ``ckpt_path``.
+    """
+    from bevpr.inference.checkpoint import build_config, load_place_model
+    from bevpr.inference.errors import CheckpointError
     from bevpr.training.module import PlaceRecognitionModule
 
-    p = Path(ckpt_path)
-    if not p.is_file():
-        raise FileNotFoundError(f"ckpt_path={ckpt_path}: no such checkpoint file")
-    return PlaceRecognitionModule.load_from_checkpoint(str(p), map_location="cpu", weights_only=False)
+    try:
+        loaded = load_place_model(ckpt_path)
+    except CheckpointError as e:
+        raise CheckpointError(f"ckpt_path={ckpt_path}: {e}") from e
+    module = PlaceRecognitionModule(build_config(loaded.cfg))
+    module.model = loaded.model
+    return module.eval(), loaded.cfg
+
+
+def plain_overrides_to_forced(argv: Sequence[str]) -> list[str]:
+    """``data.seed=7`` -> ``++data.seed=7`` (Hydra would refuse a key that evaluate.yaml does not declare);
+    ``+data.x=`` and other arguments are kept as typed."""
+    return ["++" + a if _PLAIN.match(a) else a for a in argv]
+
+
+def _leaves(node, prefix: str) -> list[str]:
+    if isinstance(node, DictConfig):
+        out = []
+        for k in node:
+            out += _leaves(node[k], f"{prefix}.{k}")
+        return out or [prefix]
+    return [prefix]
+
+
+def merge_into_checkpoint_config(train_cfg: DictConfig, cfg: DictConfig, forced: Sequence[str] = ()) -> DictConfig:
+    """The checkpoint's train config with the evaluation config's ``data`` / ``datamodule`` merged in.
+
+    A key given on the command line must exist in the checkpoint's config unless it was added with
+    ``+`` (listed in ``forced`` as dotted keys); lists are replaced, not merged.
+    """
+    out = OmegaConf.create(OmegaConf.to_container(train_cfg, resolve=False))
+    for group in CKPT_CONFIG_GROUPS:
+        user = cfg.get(group)
+        if not user:
+            continue
+        for key in _leaves(user, group):
+            parent, _, leaf = key.rpartition(".")
+            node = OmegaConf.select(out, parent)
+            if key in forced or any(key.startswith(f + ".") for f in forced):
+                continue
+            if not isinstance(node, DictConfig) or leaf not in node:
+                known = sorted(node.keys()) if isinstance(node, DictConfig) else []
+                raise KeyError(
+                    f"{key}: not a key of the checkpoint's config (known under {parent}: {known}); "
+                    f"add it with +{key}=<value> if that is meant"
+                )
+        out[group] = OmegaConf.merge(out.get(group) or {}, user)
+    return out
+
+
+def user_added_keys() -> list[str]:
+    """Dotted keys the user added with a single ``+`` (from Hydra's task overrides)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return []
+    return [o[1:].split("=", 1)[0] for o in HydraConfig.get().overrides.task if o.startswith("+") and o[1] != "+"]
+
+
+def build_datamodule(module: L.LightningModule, merged: DictConfig) -> L.LightningDataModule:
+    """The checkpoint's datamodule for its (merged) data config and its model's inputs."""
+    dm_cfg = OmegaConf.merge(merged.datamodule, {"data": merged.data})
+    dm_cfg.input = getattr(module.model.encoder, "input", "images")
+    dm_cfg.load_scans = bool(getattr(module.model, "needs_lidar", False))
+    return instantiate(dm_cfg, _recursive_=False)
+
+
+def evaluation_trainer(cfg: DictConfig) -> tuple[L.Trainer, list]:
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+    return instantiate(cfg.trainer, callbacks=callbacks, logger=False), callbacks
 
 
 def run_evaluation(cfg: DictConfig) -> dict:
-    module = load_module(cfg.ckpt_path)
-    train_cfg = OmegaConf.create(module.hparams["cfg"])
-    data_cfg = OmegaConf.merge(train_cfg.data, cfg.get("data") or {})
-    dm_cfg = OmegaConf.merge(train_cfg.datamodule, cfg.get("datamodule") or {})
-    dm_cfg.data = data_cfg
-    dm_cfg.input = getattr(module.model.encoder, "input", "images")
-    dm_cfg.load_scans = bool(getattr(module.model, "needs_lidar", False))
-    datamodule = instantiate(dm_cfg)
-    out_dir = Path(cfg.paths.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
-    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=False)
-    if cfg.split == "test":
-        res = trainer.test(module, datamodule=datamodule)
-    elif cfg.split == "val":
-        res = trainer.validate(module, datamodule=datamodule)
-    else:
+    from bevpr.evaluation.rig_check import check_rig_usable
+    from bevpr.reporting.run_files import atomic_write_text, write_recall_results
+
+    if cfg.split not in ("test", "val"):
         raise ValueError(f"split must be 'test' or 'val', got '{cfg.split}'")
-    metrics = {k: float(v) for k, v in (res[0] if res else {}).items()}
-    (out_dir / f"{cfg.split}_metrics.json").write_text(json.dumps(metrics, indent=1))
+    module, train_cfg = load_module(cfg.ckpt_path)
+    merged = merge_into_checkpoint_config(OmegaConf.create(train_cfg), cfg, user_added_keys())
+    datamodule = build_datamodule(module, merged)
+    out_dir = Path(cfg.paths.output_dir)
+    atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    atomic_write_text(out_dir / "checkpoint_config.yaml", OmegaConf.to_yaml(merged, resolve=True))
+    datamodule.setup("test" if cfg.split == "test" else "validate")
+    split = (datamodule.test_set if cfg.split == "test" else datamodule.val_set).split
+    check_rig_usable(split.sessions, float(merged.data.get("bev_range", 32.0)), merged.data.get("z_range", [0, 8]))
+    trainer, _ = evaluation_trainer(cfg)
+    if cfg.split == "test":
+        trainer.test(module, datamodule=datamodule)
+    else:
+        trainer.validate(module, datamodule=datamodule)
+    metrics = write_recall_results(trainer, out_dir, (cfg.split,)).get(cfg.split, {})
     log.info("%s metrics of %s: %s", cfg.split, cfg.ckpt_path, {k: round(v, 4) for k, v in metrics.items()})
     return metrics
 
 
 @hydra.main(version_base="1.3", config_path="../../conf", config_name="evaluate")
-def main(cfg: DictConfig) -> None:
+def _hydra_main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)
     run_evaluation(cfg)
+
+
+def main() -> None:
+    """Console entry: ``data.*`` / ``datamodule.*`` overrides are accepted as typed (see the module doc)."""
+    sys.argv = [sys.argv[0], *plain_overrides_to_forced(sys.argv[1:])]
+    _hydra_main()
 
 
 if __name__ == "__main__":

@@ -1,0 +1,98 @@
+"""Tested run folders: find them, read their per-query tables, align query sets, stack seeds."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from bevpr.reporting.run_files import QueryTable, read_query_table
+
+IGNORED_FOR_GROUPING = ("seed", "paths", "ckpt_path", "test_after_fit")
+
+
+@dataclass
+class Run:
+    """A tested run folder: its resolved ``config`` (``config.yaml``), ``seed`` and per-query table."""
+
+    path: Path
+    config: dict
+    seed: int | None
+    table: QueryTable
+
+    @property
+    def label(self) -> str:
+        """Command-line overrides without the seed (``.hydra/overrides.yaml``), else the model's choices."""
+        ov = self.path / ".hydra" / "overrides.yaml"
+        if ov.is_file():
+            items = [o for o in (yaml.safe_load(ov.read_text()) or []) if not str(o).lstrip("+").startswith("seed=")]
+            items = [o for o in items if not any(str(o).startswith(k) for k in ("hydra.", "paths.", "ckpt_path"))]
+            if items:
+                return " ".join(items)
+        c = self.config
+
+        def short(k):
+            return str((c.get(k) or {}).get("_target_", "none")).rsplit(".", 1)[-1]
+
+        return (
+            f"{short('encoder')} {(c.get('backbone') or {}).get('name', '?')} {short('aggregator')} {short('fusion')}"
+        )
+
+
+def find_runs(root: Path, stage: str = "test") -> list[Run]:
+    """Every run folder at or under ``root`` holding ``<stage>_queries.csv`` (sorted by path)."""
+    root = Path(root)
+    if not root.exists():
+        raise FileNotFoundError(f"{root}: no such run folder")
+    files = [root / f"{stage}_queries.csv"] if (root / f"{stage}_queries.csv").is_file() else []
+    files = files or sorted(root.rglob(f"{stage}_queries.csv"))
+    if not files:
+        raise FileNotFoundError(f"{root}: no {stage}_queries.csv at or under it (was the run tested?)")
+    runs = []
+    for f in files:
+        # an evaluation folder keeps the checkpoint's (merged) train config beside its own
+        cfg_path = next((p for p in (f.parent / "checkpoint_config.yaml", f.parent / "config.yaml") if p.is_file()), None)
+        cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path else {}
+        seed = cfg.get("seed") if isinstance(cfg, dict) else None
+        runs.append(Run(f.parent, cfg or {}, None if seed is None else int(seed), read_query_table(f)))
+    return runs
+
+
+def group_key(run: Run) -> str:
+    """Canonical config of a run without what only tells seeds / folders apart."""
+    c = {k: v for k, v in run.config.items() if k not in IGNORED_FOR_GROUPING}
+    if isinstance(c.get("datamodule"), dict):
+        c["datamodule"] = {k: v for k, v in c["datamodule"].items() if k not in ("seed", "data")}
+    if isinstance(c.get("data"), dict):
+        c["data"] = {k: v for k, v in c["data"].items() if k != "root"}
+    return json.dumps(c, sort_keys=True, default=str)
+
+
+class QuerySetMismatch(ValueError):
+    """Two runs were evaluated on different queries: they cannot be compared query by query."""
+
+
+def aligned_hits(runs: list[Run], session: str, n: int = 1, ref: Run | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(S, M) R@n hits of the runs on the evaluated queries of ``session``, in the reference run's query
+    order, and their (M, 2) positions. Raises :class:`QuerySetMismatch` naming the runs when a run's
+    evaluated query set differs from the reference's."""
+    ref = ref or runs[0]
+    ids, _ = ref.table.hits(session, n)
+    ref_s = ref.table.sessions[session]
+    xy = ref_s["xy"][ref_s["has_positive"]]
+    order = {q: i for i, q in enumerate(ids)}
+    out = np.zeros((len(runs), len(ids)), bool)
+    for r, run in enumerate(runs):
+        rid, h = run.table.hits(session, n)
+        if len(rid) != len(ids) or set(rid) != set(order):
+            only_ref, only_run = len(set(ids) - set(rid)), len(set(rid) - set(ids))
+            raise QuerySetMismatch(
+                f"session '{session}': {ref.path} and {run.path} were evaluated on different queries "
+                f"({len(ids)} vs {len(rid)}; {only_ref} only in the first, {only_run} only in the second): "
+                "compare runs on the same world, sessions, region and revisit radius"
+            )
+        out[r, [order[q] for q in rid]] = h
+    return out, xy
