@@ -46,10 +46,6 @@ def git_commit(cwd: Path | None = None) -> str:
         return "unknown"
 
 
-def command_line() -> str:
-    return " ".join(["python -m" if sys.argv[0].endswith(".py") is False else "python", *sys.argv])
-
-
 def results_doc(title: str, rows: list[dict], note: str = "", command: str | None = None) -> dict:
     return {
         "bevpr_results": SCHEMA_VERSION,

@@ -54,7 +54,9 @@ def find_runs(root: Path, stage: str = "test") -> list[Run]:
     runs = []
     for f in files:
         # an evaluation folder keeps the checkpoint's (merged) train config beside its own
-        cfg_path = next((p for p in (f.parent / "checkpoint_config.yaml", f.parent / "config.yaml") if p.is_file()), None)
+        cfg_path = next(
+            (p for p in (f.parent / "checkpoint_config.yaml", f.parent / "config.yaml") if p.is_file()), None
+        )
         cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path else {}
         seed = cfg.get("seed") if isinstance(cfg, dict) else None
         runs.append(Run(f.parent, cfg or {}, None if seed is None else int(seed), read_query_table(f)))

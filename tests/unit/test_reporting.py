@@ -1,0 +1,118 @@
+"""Run folders -> compare (refusals, McNemar per seed), seed aggregation, results tables, README regeneration."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from bevpr.evaluation.retrieval import SessionEval, evaluate_retrieval
+from bevpr.reporting import readme
+from bevpr.reporting.compare import compare_runs
+from bevpr.reporting.results import markdown_table, read_results, results_doc, write_results
+from bevpr.reporting.run_files import write_stage_files
+from bevpr.reporting.runs import QuerySetMismatch, find_runs
+from bevpr.reporting.table import aggregate
+
+DB_XY = np.stack([np.arange(40.0), np.zeros(40)], 1)
+
+
+def _run(path, seed, correct, encoder="deformable", q_xy=None):
+    """A tested run folder whose query i is localized at top-1 iff correct[i] (40 queries on the db line)."""
+    q_xy = DB_XY + [0.3, 0.0] if q_xy is None else q_xy
+    db_desc = np.eye(40, dtype=np.float32)
+    m = len(q_xy)
+    q_desc = db_desc[np.where(correct, np.arange(m), (np.arange(m) + 20) % 40)]
+    res = evaluate_retrieval(db_desc, q_desc, DB_XY, q_xy, n_values=(1, 5), radii=(2.0,), top_k=5)
+    ev = SessionEval(
+        "query",
+        res,
+        np.array([f"query/{i}" for i in range(len(q_xy))]),
+        np.arange(len(q_xy)),
+        q_xy,
+        np.zeros(len(q_xy)),
+        np.array([f"db/{i}" for i in range(40)]),
+    )
+    path.mkdir(parents=True)
+    write_stage_files(path, "test", {"query": ev})
+    cfg = {
+        "seed": seed,
+        "encoder": {"_target_": f"x.{encoder}"},
+        "backbone": {"name": "tiny"},
+        "paths": {"o": str(path)},
+    }
+    (path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_compare_mcnemar_per_seed_and_refusal(tmp_path):
+    a_ok = np.ones(40, bool)
+    b_ok = np.ones(40, bool)
+    b_ok[::7] = False  # B loses 6 queries (in every 10 m block), wins none
+    for s in (0, 1):
+        _run(tmp_path / "A" / f"s{s}", s, a_ok)
+        _run(tmp_path / "B" / f"s{s}", s, b_ok)
+    a, b = find_runs(tmp_path / "A"), find_runs(tmp_path / "B")
+    assert [r.seed for r in a] == [0, 1]
+    res = compare_runs(a, b, n_boot=2000)["query"]
+    assert [(m["seed"], m["a_only"], m["b_only"]) for m in res["mcnemar"]] == [(0, 6, 0), (1, 6, 0)]
+    assert res["mcnemar"][0]["p"] == pytest.approx(2 * 0.5**6)
+    assert res["bootstrap"]["diff"] == pytest.approx(6 / 40) and res["bootstrap"]["low"] > 0
+    assert res["a"]["k"] == [40, 40] and res["b"]["k"] == [34, 34] and res["p_holm"] == res["bootstrap"]["p"]
+    # a run on other queries (shifted: different evaluated set) is refused
+    _run(tmp_path / "C", 0, a_ok[:30], q_xy=DB_XY[:30] + [0.3, 0.0])
+    with pytest.raises(QuerySetMismatch, match="different queries .*40 vs 30"):
+        compare_runs(a, find_runs(tmp_path / "C"))
+
+
+def test_compare_cli_refuses_with_clear_message(tmp_path, capsys):
+    from bevpr.compare import main
+
+    _run(tmp_path / "A", 0, np.ones(40, bool))
+    _run(tmp_path / "C", 0, np.ones(30, bool), q_xy=DB_XY[:30] + [0.3, 0.0])
+    assert main([str(tmp_path / "A"), str(tmp_path / "C")]) == 2
+    assert "different queries" in capsys.readouterr().err
+    assert main([str(tmp_path / "A"), str(tmp_path / "A"), "--boot", "200"]) == 0
+    assert "| query | 100.0 (40 of 40)" in capsys.readouterr().out
+
+
+def test_aggregate_mean_std_over_seeds_and_groups(tmp_path):
+    oks = [np.arange(40) < 30, np.arange(40) < 34, np.arange(40) < 38]
+    for s, ok in enumerate(oks):
+        _run(tmp_path / "def" / f"s{s}", s, ok)
+    _run(tmp_path / "van" / "s0", 0, np.arange(40) < 20, encoder="vanilla")
+    rows = aggregate(find_runs(tmp_path), metrics=("R@1", "R@5"))
+    assert len(rows) == 2
+    d = next(r for r in rows if r["seeds"] == [0, 1, 2])["metrics"]["R@1"]
+    r1 = np.array([30, 34, 38]) / 40
+    assert d["value"] == pytest.approx(r1.mean()) and d["std"] == pytest.approx(r1.std(ddof=1))
+    assert (d["k"], d["n"], d["n_seeds"], d["wilson"]) == (34.0, 40, 3, None)
+    assert d["block"][0] < r1.mean() < d["block"][1]
+    v = next(r for r in rows if r["seeds"] == [0])["metrics"]["R@1"]
+    assert (v["k"], v["n"], v["std"]) == (20, 40, None) and v["wilson"][0] < 0.5 < v["wilson"][1]
+    table = markdown_table(results_doc("t", rows, command="cmd"), ["R@1", "R@1%"])
+    assert "85.0 +- 10.0 (34.0/40, 3 seeds) [" in table and "50.0 (20/40) [" in table
+    assert "R@1%" not in table.splitlines()[0]  # |db| = 40: R@1% is R@1
+
+
+def test_results_file_and_readme_regeneration(tmp_path, capsys):
+    rows = [{"label": "m", "session": "query", "seeds": [0], "extra": {}, "metrics": {}}]
+    rows[0]["metrics"]["R@1"] = {"value": 0.5, "std": None, "k": 5, "n": 10, "block": [0.2, 0.8], "n_seeds": 1}
+    write_results(tmp_path / "res" / "a.json", results_doc("t", rows, command="python -m x"))
+    assert read_results(tmp_path / "res" / "a.json")["rows"] == rows
+    doc = tmp_path / "README.md"
+    doc.write_text("# T\n<!-- results: res/a.json columns=R@1 -->\nstale\n<!-- /results -->\ntail\n")
+    assert readme.main([str(doc), "--check"]) == 1 and "stale" in doc.read_text()
+    assert readme.main([str(doc)]) == 0
+    once = doc.read_text()
+    assert "| m | query | 50.0 (5/10) [20.0, 80.0] |" in once and once.endswith("<!-- /results -->\ntail\n")
+    assert readme.main([str(doc)]) == 0 and doc.read_text() == once  # idempotent
+    assert readme.main([str(doc), "--check"]) == 0
+    doc.write_text(once.replace("res/a.json", "res/missing.json"))
+    capsys.readouterr()
+    assert readme.main([str(doc)]) == 2
+    err = capsys.readouterr().err
+    assert "README.md" in err and "res/missing.json: results file not found" in err
+    (tmp_path / "res" / "bad.json").write_text(json.dumps({"rows": []}))
+    with pytest.raises(Exception, match="not a bevpr results file"):
+        read_results(tmp_path / "res" / "bad.json")
