@@ -66,24 +66,9 @@ def benchmark_suites(cfg: DictConfig, data: DictConfig) -> list[dict]:
     return suites
 
 
-def suite_rows(name: str, overrides: dict, summary: dict, metrics: list[str]) -> list[dict]:
-    rows = []
-    for session, recalls in summary["sessions"].items():
-        rows.append(
-            {
-                "label": name,
-                "session": session,
-                "seeds": [],
-                "extra": {"overrides": " ".join(f"{k}={v}" for k, v in overrides.items()) or "-"},
-                "metrics": {k: {**recalls[k], "std": None, "n_seeds": 1} for k in metrics if k in recalls},
-            }
-        )
-    return rows
-
-
 def run_benchmark(cfg: DictConfig) -> dict:
     from bevpr.evaluation.rig_check import check_rig_usable
-    from bevpr.reporting.results import markdown_table, results_doc, write_results
+    from bevpr.reporting.results import markdown_table, results_doc, summary_rows, write_results
     from bevpr.reporting.run_files import atomic_write_text, session_summary, write_stage_files
 
     module, train_cfg = load_module(cfg.ckpt_path)
@@ -105,8 +90,8 @@ def run_benchmark(cfg: DictConfig) -> dict:
         trainer.test(module, datamodule=dm, verbose=False)
         evals = next(cb.evaluations["test"] for cb in callbacks if hasattr(cb, "evaluations"))
         write_stage_files(out_dir / suite["name"], "test", evals)
-        summary = {"sessions": {s: session_summary(ev) for s, ev in evals.items()}}
-        rows += suite_rows(suite["name"], suite["overrides"], summary, list(cfg.metrics))
+        over = " ".join(f"{k}={v}" for k, v in suite["overrides"].items()) or "-"
+        rows += summary_rows(suite["name"], {s: session_summary(ev) for s, ev in evals.items()}, {"overrides": over})
     doc = results_doc(
         f"Benchmark of {cfg.ckpt_path}",
         rows,

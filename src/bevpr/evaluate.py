@@ -9,6 +9,7 @@ unless added with ``+`` (``+data.key=value``). Writes ``<split>_metrics.json``, 
 
 from __future__ import annotations
 
+import json
 import logging
 import re
 import sys
@@ -132,7 +133,13 @@ def run_evaluation(cfg: DictConfig) -> dict:
     else:
         trainer.validate(module, datamodule=datamodule)
     metrics = write_recall_results(trainer, out_dir, (cfg.split,)).get(cfg.split, {})
-    log.info("%s metrics of %s: %s", cfg.split, cfg.ckpt_path, {k: round(v, 4) for k, v in metrics.items()})
+    summary = out_dir / f"{cfg.split}_summary.json"
+    if summary.is_file():
+        from bevpr.reporting.results import markdown_table, results_doc, summary_rows
+
+        rows = summary_rows(Path(str(cfg.ckpt_path)).name, json.loads(summary.read_text())["sessions"])
+        print(markdown_table(results_doc(f"{cfg.split} recall", rows, command=" ".join(sys.argv))))
+    log.info("%s metrics written to %s", cfg.split, out_dir)
     return metrics
 
 

@@ -142,3 +142,24 @@ def test_benchmark_suites_and_run(ckpt, tmp_path):
     assert r1["n"] > 0 and r1["block"][0] <= r1["value"] <= r1["block"][1]
     assert (out / "benchmark.md").read_text().startswith("| model / run | session |")
     assert (out / "world" / "test_queries.csv").is_file()
+
+
+def test_naive_baseline_runs_on_the_evaluation_split(ckpt, tmp_path):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "experiments"))
+    import naive_baseline
+
+    from bevpr.reporting.compare import compare_runs
+    from bevpr.reporting.results import read_results
+    from bevpr.reporting.runs import find_runs
+
+    ev = tmp_path / "model"
+    run_evaluation(_eval_cfg("evaluate", f"ckpt_path={ckpt}", "datamodule.num_workers=0", f"paths.output_dir={ev}"))
+    data = torch.load(ckpt, weights_only=False)["hyper_parameters"]["cfg"]["data"]
+    naive_baseline.run(OmegaConf.create(data), "test", (4, 8), tmp_path / "naive.json", tmp_path / "naive")
+    doc = read_results(tmp_path / "naive.json")
+    assert doc["rows"][0]["session"] == "query" and "R@1" in doc["rows"][0]["metrics"]
+    # same database, queries and exclusion as the model's evaluation: the paired comparison accepts them
+    res = compare_runs(find_runs(ev), find_runs(tmp_path / "naive"), n_boot=200)
+    assert res["query"]["a"]["n"] == res["query"]["b"]["n"] == doc["rows"][0]["metrics"]["R@1"]["n"]

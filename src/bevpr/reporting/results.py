@@ -57,6 +57,20 @@ def results_doc(title: str, rows: list[dict], note: str = "", command: str | Non
     }
 
 
+def summary_rows(label: str, sessions: dict, extra: dict | None = None) -> list[dict]:
+    """Results rows (one seed) from ``{session: {key: recall row}}`` (``<stage>_summary.json``'s sessions)."""
+    return [
+        {
+            "label": label,
+            "session": name,
+            "seeds": [],
+            "extra": dict(extra or {}),
+            "metrics": {k: {**v, "std": None, "n_seeds": 1} for k, v in recalls.items()},
+        }
+        for name, recalls in sessions.items()
+    ]
+
+
 def write_results(path: Path, doc: dict) -> Path:
     atomic_write_text(Path(path), json.dumps(doc, indent=1, default=float) + "\n")
     return Path(path)
@@ -103,9 +117,16 @@ def _differs(rows: list[dict], a: str, b: str) -> bool:
     return False
 
 
+def _cell(metrics: dict, col: str) -> str:
+    if col == "R@1%" and "R@1%" in metrics and "R@1" in metrics and not _differs([{"metrics": metrics}], "R@1%", "R@1"):
+        return "= R@1"
+    return format_recall(metrics.get(col))
+
+
 def markdown_table(doc: dict, columns: Sequence[str] = DEFAULT_COLUMNS, caption: bool = True) -> str:
     """A Markdown table of a results document: one row per (label, session), one column per recall
-    (R@1% is left out where it equals R@1 on every row, i.e. when 1% of the database is one place)."""
+    (R@1% is left out where it equals R@1 on every row, i.e. when 1% of the database is one place, and
+    reads "= R@1" on the rows where it does)."""
     rows = doc["rows"]
     cols = [c for c in columns if any(c in r["metrics"] for r in rows)]
     if "R@1%" in cols and not _differs(rows, "R@1%", "R@1"):
@@ -115,7 +136,7 @@ def markdown_table(doc: dict, columns: Sequence[str] = DEFAULT_COLUMNS, caption:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["label"], r["session"], *[str((r.get("extra") or {}).get(k, "")) for k in extra]]
-        cells += [format_recall(r["metrics"].get(c)) for c in cols]
+        cells += [_cell(r["metrics"], c) for c in cols]
         lines.append("| " + " | ".join(cells) + " |")
     if caption:
         radius = next((m.get("radius_m") for r in rows for m in r["metrics"].values() if m.get("radius_m")), None)
