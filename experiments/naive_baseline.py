@@ -84,6 +84,7 @@ def run(data, part: str, thumb: tuple[int, int], out: Path, run_dir: Path | None
         note=f"same split as bevpr.evaluate: database {data[part].database}, revisit radius {dm.revisit_radius:g} m",
         command=cmd.strip(),
     )
+    doc["dataset"] = {"name": data.get("name"), "root": str(dm.root), "part": part}
     write_results(out, doc)
     print(markdown_table(doc))
     print(f"main session directions: {rows[0]['directions']}")

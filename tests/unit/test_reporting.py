@@ -116,3 +116,10 @@ def test_results_file_and_readme_regeneration(tmp_path, capsys):
     (tmp_path / "res" / "bad.json").write_text(json.dumps({"rows": []}))
     with pytest.raises(Exception, match="not a bevpr results file"):
         read_results(tmp_path / "res" / "bad.json")
+
+
+def test_repository_readme_tables_are_up_to_date():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    assert readme.main([str(root / "README.md"), "--check"]) == 0, "run python -m bevpr.reporting.readme"

@@ -117,6 +117,12 @@ def _differs(rows: list[dict], a: str, b: str) -> bool:
     return False
 
 
+def column_title(key: str) -> str:
+    """``R@1_at_5m`` -> ``R@1 (5 m)``; other keys as they are."""
+    head, _, tail = key.partition("_at_")
+    return f"{head} ({tail[:-1]} m)" if tail.endswith("m") else key
+
+
 def _cell(metrics: dict, col: str) -> str:
     if col == "R@1%" and "R@1%" in metrics and "R@1" in metrics and not _differs([{"metrics": metrics}], "R@1%", "R@1"):
         return "= R@1"
@@ -132,7 +138,7 @@ def markdown_table(doc: dict, columns: Sequence[str] = DEFAULT_COLUMNS, caption:
     if "R@1%" in cols and not _differs(rows, "R@1%", "R@1"):
         cols.remove("R@1%")
     extra = list(dict.fromkeys(k for r in rows for k in (r.get("extra") or {})))
-    head = ["model / run", "session", *extra, *cols]
+    head = ["model / run", "session", *extra, *[column_title(c) for c in cols]]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["label"], r["session"], *[str((r.get("extra") or {}).get(k, "")) for k in extra]]
