@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bevpr.evaluation.recall import recall_at_n
-from bevpr.evaluation.retrieval import evaluate_retrieval, flat_metrics
+from bevpr.evaluation.retrieval import SessionEval, evaluate_retrieval, flat_metrics
 from bevpr.evaluation.split_eval import evaluate_split
 from bevpr.reporting.run_files import read_query_table, write_stage_files
 
@@ -123,3 +123,36 @@ def test_evaluate_split_per_session_and_run_files_round_trip(tmp_path):
     with pytest.raises(KeyError, match="no queries of session 'c'"):
         table.hits("c")
     assert not list(tmp_path.glob(".*tmp"))  # atomic writes leave no temporary file
+
+
+def test_branches_and_yaw_error_of_the_top1_pairs():
+    from bevpr.reporting.run_files import session_summary
+
+    rng = np.random.default_rng(0)
+    db_xy = np.stack([np.arange(12.0) * 5, np.zeros(12)], 1)
+    db_desc = np.eye(12, dtype=np.float32)
+    S, k = 32, 3  # query rigs yawed by +3 sectors: their polar BEVs are the database's rolled by -3 sectors
+    db_polar = rng.random((12, 2, 4, S)).astype(np.float32)
+    q_polar = np.roll(db_polar, -k, axis=-1)
+    db_yaw = rng.uniform(-3, 3, 12)
+    q_yaw = db_yaw + k * 2 * np.pi / S
+    branch_db = {"lidar": np.eye(12, dtype=np.float32), "visual": np.eye(12, dtype=np.float32)}
+    branch_q = {"lidar": np.eye(12, dtype=np.float32), "visual": np.eye(12, dtype=np.float32)[::-1].copy()}
+    r = evaluate_retrieval(
+        db_desc,
+        db_desc.copy(),
+        db_xy,
+        db_xy + [0.5, 0],
+        db_yaw=db_yaw,
+        q_yaw=q_yaw,
+        db_polar=db_polar,
+        q_polar=q_polar,
+        db_branches=branch_db,
+        q_branches=branch_q,
+    )
+    assert r.metrics["R@1"] == 1.0 and r.metrics["yaw_err_p50"] < 1.0 and r.metrics["yaw_err_all_p50"] < 1.0
+    assert np.nanmax(r.queries["yaw_err_deg"]) < 1.0
+    assert r.counts["branch_lidar/R@1"] == (12, 12) and r.counts["branch_visual/R@1"] == (0, 12)
+    ev = SessionEval("q", r, np.arange(12).astype(str), np.arange(12), db_xy, q_yaw, np.arange(12).astype(str))
+    summ = session_summary(ev)
+    assert summ["branch_visual/R@1"]["k"] == 0 and summ["branch_lidar/R@5"]["k"] == 12

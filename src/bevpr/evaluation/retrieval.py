@@ -46,7 +46,8 @@ class RetrievalResult:
     their planar distances, ``top_k_desc_dist`` (M, k) descriptor L2 distances, ``top1_correct``
     (bool), ``first_correct_rank`` (1-based rank of the first correct place within the search depth,
     0 when none), ``yaw_err_deg`` (NaN where not estimated). ``counts[key] = (k, n)`` for every
-    recall key: k queries localized among n evaluated.
+    recall key: k queries localized among n evaluated. ``branch_hits[key]`` (M,) bool for the
+    ``branch_<name>/R@1|5`` keys (fusion branches' own retrievals).
     """
 
     metrics: dict[str, float]
@@ -55,12 +56,15 @@ class RetrievalResult:
     revisit_radius: float
     search_depth: int
     radii: list[float] = field(default_factory=list)
+    branch_hits: dict[str, np.ndarray] = field(default_factory=dict)
 
     def hits(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """(M,) bool ``correct`` and (M,) bool ``evaluated`` masks of a recall key (``R@5``,
         ``R@1_at_10m``, ``R@1%``); the recall is ``correct[evaluated].mean()``."""
-        n, radius = _parse_key(key, self.metrics)
         q = self.queries
+        if key in self.branch_hits:
+            return self.branch_hits[key].copy(), q["has_positive"].copy()
+        n, radius = _parse_key(key, self.metrics)
         if radius is None or radius == self.revisit_radius:
             rank = q["first_correct_rank"]
             return (rank > 0) & (rank <= n), q["has_positive"].copy()
@@ -197,12 +201,15 @@ def evaluate_retrieval(
             within = geo <= float(r)
             put(f"R@1_at_{rk}m", within[:, 0], ev)
             put(f"R@5_at_{rk}m", within[:, : min(5, depth)].any(axis=1), ev)
+    branch_hits: dict[str, np.ndarray] = {}
     for name, bdb in (db_branches or {}).items():
         bq = np.asarray((q_branches or {})[name], dtype=np.float32)
         bindex = FlatL2Index(bdb.shape[1])
         bindex.add(np.asarray(bdb, dtype=np.float32))
         _, bnn = bindex.search(bq, min(5, len(db_desc)))
         bcorrect = np.linalg.norm(db_xy[bnn] - q_xy[:, None, :], axis=-1) <= revisit
+        branch_hits[f"branch_{name}/R@1"] = bcorrect[:, 0]
+        branch_hits[f"branch_{name}/R@5"] = bcorrect.any(axis=1)
         put(f"branch_{name}/R@1", bcorrect[:, 0], has_pos)
         put(f"branch_{name}/R@5", bcorrect.any(axis=1), has_pos)
     yaw_err = np.full(len(q_xy), np.nan)
@@ -222,4 +229,4 @@ def evaluate_retrieval(
         "first_correct_rank": first,
         "yaw_err_deg": yaw_err,
     }
-    return RetrievalResult(metrics, counts, queries, revisit, depth, [float(r) for r in radii])
+    return RetrievalResult(metrics, counts, queries, revisit, depth, [float(r) for r in radii], branch_hits)
