@@ -30,7 +30,7 @@ def world(tmp_path_factory):
     cfg.world.size = "tiny"
     cfg.world.frame_spacing = 12.0
     cfg.world.sessions = {"db": cfg.world.sessions.db}
-    root = synthetic.prepare_synthetic(cfg, {"workers": 1})
+    root = synthetic.prepare_synthetic(cfg, {"workers": 1, "sessions": ["db"]})
     return root, read_dataset(root)["db"]
 
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from bevpr.data.synthetic.faults import perturbed_extrinsics
 from bevpr.data.synthetic.render import Appearance, Textures, lidar_directions, render_camera, render_lidar
 from bevpr.data.synthetic.rigs import PRESETS, build_rig
 from bevpr.data.synthetic.scene import Mat, Scene, Table, make_table
-from bevpr.data.synthetic.sessions import perturbed_extrinsics
 from bevpr.data.synthetic.textures import GroundMap, make_facade_atlas
 from bevpr.geometry.camera import project_points
 
@@ -79,7 +79,7 @@ def test_injected_extrinsic_error_moves_pixel_as_projection_predicts():
     rig = build_rig("default", (H, W))
     cam = rig.cameras[0]
     T_nom = rig.extrinsics().astype(np.float64)
-    T_bad = perturbed_extrinsics(T_nom, {"rot_sigma_deg": 2.0, "trans_sigma_m": 0.05}, np.random.default_rng(3))
+    T_bad = perturbed_extrinsics(T_nom, {"rot_sigma_deg": 4.0, "trans_sigma_m": 0.05, "seed": 3})
     assert not np.allclose(T_bad[0], T_nom[0])
     corner = (9.0, 1.3, 2.9)
     scene = _box_scene((9.0, -1.0, 0.9), (11.0, 1.3, 2.9))

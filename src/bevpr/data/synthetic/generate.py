@@ -1,165 +1,90 @@
-"""Generate the synthetic place dataset: cache key, atomic generation, worker processes, preview.
+"""Render the synthetic world: per-session state, one frame, and (session, region) units in parallel.
 
-``prepare_synthetic(data_cfg, options)`` renders every session of the world described by
-``data_cfg`` (``world``, ``rig``, ``image_size``, ``seed``) into
-``data_cfg.root/<key>``, where ``<key>`` is a short hash of exactly those settings; a complete
-cached dataset is reused. Generation happens in ``<root>/.<key>.tmp-<pid>`` and is renamed into
-place at the end, so an interrupted run never leaves a dataset that reads as complete.
+:func:`build_state` builds the town, the rig and the requested sessions' plans and objects from a
+:func:`~bevpr.data.synthetic.cache.synthetic_config`; :func:`render_frame` renders one frame;
+:func:`render_units` writes whole (session, region) units, each into its own directory, with
+worker processes. Caching and the dataset roots are in :mod:`bevpr.data.synthetic.store`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import multiprocessing as mp
 import os
-import shutil
 import time
-from collections.abc import Mapping
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from bevpr.data.format import (
-    PlaceDatasetError,
-    RigCalibration,
-    SessionWriter,
-    read_dataset_manifest,
-    write_dataset_manifest,
-    write_image,
-    write_scan,
-)
+from bevpr.data.format import RigCalibration, SessionWriter, write_image, write_scan
+from bevpr.data.synthetic.faults import camera_time_offsets, perturbed_extrinsics
+from bevpr.data.synthetic.objects import Movers, merge_scenes, session_static_scene
 from bevpr.data.synthetic.render import Appearance, Textures, render_camera, render_lidar, shadow_raster
 from bevpr.data.synthetic.rigs import build_rig
 from bevpr.data.synthetic.scene import Scene
-from bevpr.data.synthetic.sessions import (
-    Movers,
-    Trajectory,
-    camera_time_offsets,
-    make_appearance,
-    merge_scenes,
-    name_seed,
-    perturbed_extrinsics,
-    plan_trajectory,
-    session_specs,
-    session_static_scene,
-)
-from bevpr.data.synthetic.world import Town, build_town, resolve_world_params
+from bevpr.data.synthetic.sessions import Trajectory, make_appearance, name_seed, plan_trajectory
+from bevpr.data.synthetic.world import Town, build_town
 from bevpr.geometry.transforms import make_se3, matrix_to_quat, rot_z, transform_points
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 1
-DEFAULT_LIDAR = {
-    "beams": 32,
-    "vfov_deg": [-25.0, 15.0],
-    "azimuth_resolution_deg": 1.0,
-    "max_range": 60.0,
-    "min_range": 1.0,
-    "range_noise": 0.02,
-    "height": 1.9,
-}
 
-
-def _plain(x):
-    """OmegaConf / mapping -> plain python containers."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(x, DictConfig | ListConfig):
-            return OmegaConf.to_container(x, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    if isinstance(x, Mapping):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_plain(v) for v in x]
-    return x
-
-
-def synthetic_config(data_cfg: Mapping) -> dict:
-    """The settings that define the generated dataset (and its cache key) from a data config."""
-    d = _plain(data_cfg)
-    for key in ("root", "seed", "rig", "image_size"):
-        if key not in d:
-            raise ValueError(f"config key 'data.{key}' is missing for data=synthetic")
-    world = resolve_world_params(d.get("world") or {})
-    world["lidar"] = {**DEFAULT_LIDAR, **{k: v for k, v in (world.get("lidar") or {}).items() if v is not None}}
-    world["sessions"] = session_specs(world)
-    world.pop("extra_queries", None)
-    return {
-        "world": world,
-        "rig": d["rig"],
-        "image_size": [int(v) for v in d["image_size"]],
-        "seed": int(d["seed"]),
-        "version": GENERATOR_VERSION,
-    }
-
-
-def dataset_key(cfg: dict) -> str:
-    """Short hash (10 hex digits) of a :func:`synthetic_config` dict."""
-    return hashlib.sha1(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:10]
-
-
-def dataset_dir(data_cfg: Mapping) -> Path:
-    """Cache directory ``data.root/<key>`` of this configuration."""
-    cfg = synthetic_config(data_cfg)
-    return Path(str(_plain(data_cfg)["root"])) / dataset_key(cfg)
-
-
-def is_complete(root: Path) -> bool:
-    """True when ``root`` holds a manifest marked complete and every session has its COMPLETE marker."""
-    try:
-        manifest = read_dataset_manifest(root)
-    except PlaceDatasetError:
-        return False
-    return bool(manifest.get("complete")) and all((root / s / "COMPLETE").is_file() for s in manifest["sessions"])
-
-
-# --------------------------------------------------------------------------------------------- world state
 @dataclass
 class SessionContext:
     name: str
     spec: dict
     traj: Trajectory
+    regions: np.ndarray  # (N,) str region label per frame (by route arc length)
     static: Scene
     movers: Movers
     appearance: Appearance
     T_body_cam_render: np.ndarray  # (V, 4, 4) perturbed extrinsics used for rendering
     time_offsets: np.ndarray  # (V,) seconds
     textures: Textures  # world textures + this session's ground shadows
+    lidar: dict  # the world's LiDAR settings with this session's weather (max_range, dropout)
+
+    def frames_in(self, region: str) -> np.ndarray:
+        """Frame indices (ascending) labelled ``region``."""
+        return np.flatnonzero(self.regions == region)
 
 
 @dataclass
 class WorldState:
     cfg: dict
     town: Town
-    textures: Textures
     rig: RigCalibration
     sessions: dict[str, SessionContext]
 
 
-def build_state(cfg: dict) -> WorldState:
-    """Build the town, the rig and every session's plan and objects from a :func:`synthetic_config`."""
-    seed = cfg["seed"]
-    world = cfg["world"]
-    town = build_town(world, seed)
-    rig = build_rig(cfg["rig"], cfg["image_size"], world["lidar"])
-    sessions = {}
-    for name, spec in world["sessions"].items():
-        rng = np.random.default_rng([seed, name_seed(name), 1])
-        traj = plan_trajectory(town, spec, world, rng)
-        static = session_static_scene(town, spec, seed, rng)
-        movers = Movers.sample(town, spec, rng)
-        app = make_appearance(spec, rng)
-        frng = np.random.default_rng([seed, name_seed(name), 2])
-        T_render = perturbed_extrinsics(rig.extrinsics().astype(np.float64), spec["faults"], frng)
-        tex = Textures(town.atlas, town.ground, shadow_raster(static, app.sun_dir, town.ground))
-        offsets = camera_time_offsets(len(rig.cameras), spec["faults"])
-        sessions[name] = SessionContext(name, spec, traj, static, movers, app, T_render, offsets, tex)
-    return WorldState(cfg, town, Textures(town.atlas, town.ground), rig, sessions)
+def build_session(cfg: dict, town: Town, rig: RigCalibration, name: str) -> SessionContext:
+    """Plan and objects of one session (its random streams: ``random_stream`` and the world seed)."""
+    seed, world = cfg["seed"], cfg["world"]
+    spec = world["sessions"][name]
+    stream = name_seed(str(spec.get("random_stream") or name))
+    rng = np.random.default_rng([seed, stream, 1])
+    traj = plan_trajectory(town, spec, world, rng)
+    static = session_static_scene(town, spec, seed, rng)
+    movers = Movers.sample(town, spec, rng)
+    app = make_appearance(spec, rng)
+    T_render = perturbed_extrinsics(rig.extrinsics().astype(np.float64), spec["faults"], seed)
+    tex = Textures(town.atlas, town.ground, shadow_raster(static, app.sun_dir, town.ground))
+    offsets = camera_time_offsets(len(rig.cameras), spec["faults"], seed)
+    weather = spec.get("lidar") or {}
+    lidar = dict(world["lidar"], dropout=float(weather.get("dropout") or 0.0))
+    if weather.get("max_range") is not None:
+        lidar["max_range"] = min(float(weather["max_range"]), float(lidar["max_range"]))
+    regions = town.region_of_s(traj.s)
+    return SessionContext(name, spec, traj, regions, static, movers, app, T_render, offsets, tex, lidar)
+
+
+def build_state(cfg: dict, sessions: Sequence[str] | None = None) -> WorldState:
+    """The town, the rig and the named sessions (default: all) of a synthetic config."""
+    town = build_town(cfg["world"], cfg["seed"])
+    rig = build_rig(cfg["rig"], cfg["image_size"], cfg["world"]["lidar"])
+    names = list(cfg["world"]["sessions"]) if sessions is None else list(sessions)
+    return WorldState(cfg, town, rig, {n: build_session(cfg, town, rig, n) for n in names})
 
 
 def body_pose(xy: np.ndarray, yaw: float) -> np.ndarray:
@@ -172,7 +97,7 @@ def render_frame(state: WorldState, session: str, i: int) -> tuple[dict[str, np.
     ctx = state.sessions[session]
     tr = ctx.traj
     seed = state.cfg["seed"]
-    rng = np.random.default_rng([seed, name_seed(session), 3, i])
+    rng = np.random.default_rng([seed, name_seed(str(ctx.spec.get("random_stream") or session)), 3, i])
     t = float(tr.time[i])
     T_map_body = body_pose(tr.xy[i], tr.yaw[i])
     vis = float(state.cfg["world"].get("view_distance", 90.0))
@@ -182,34 +107,24 @@ def render_frame(state: WorldState, session: str, i: int) -> tuple[dict[str, np.
     gain = float(rng.uniform(0.94, 1.06))
     for k, cam in enumerate(state.rig.cameras):
         dt = float(ctx.time_offsets[k])
-        if dt != 0.0:
-            xy_k, yaw_k = tr.pose_at(i, dt)
-            T_mb = body_pose(xy_k, yaw_k)
-        else:
-            T_mb = T_map_body
+        T_mb = body_pose(*tr.pose_at(i, dt)) if dt != 0.0 else T_map_body
         images[cam.name] = render_camera(
-            scene,
-            ctx.textures,
-            ctx.appearance,
-            cam.K,
-            T_mb @ ctx.T_body_cam_render[k],
-            (H, W),
-            rng,
-            max_distance=vis,
-            gain=gain,
-        )[0]
+            scene, ctx.textures, ctx.appearance, cam.K, T_mb @ ctx.T_body_cam_render[k], (H, W), rng,
+            max_distance=vis, gain=gain,
+        )[0]  # fmt: skip
     T_bl = state.rig.T_body_lidar
-    pts = render_lidar(scene, ctx.textures, ctx.appearance, T_map_body @ T_bl, state.cfg["world"]["lidar"], rng)
+    pts = render_lidar(scene, ctx.textures, ctx.appearance, T_map_body @ T_bl, ctx.lidar, rng)
+    if ctx.lidar["dropout"] > 0:  # weather: returns lost at random
+        pts = pts[rng.random(len(pts)) >= ctx.lidar["dropout"]]
     scan = np.concatenate([transform_points(T_bl, pts[:, :3].astype(np.float64)), pts[:, 3:]], axis=1).astype(
         np.float32
     )
-    region = str(state.town.region_of(tr.xy[i : i + 1])[0])
     rec = {
         "frame_id": i,
         "timestamp_us": int(round(t * 1e6)),
         "position": [float(tr.xy[i, 0]), float(tr.xy[i, 1]), 0.0],
         "quaternion": matrix_to_quat(T_map_body[:3, :3]).tolist(),
-        "region": region,
+        "region": str(ctx.regions[i]),
         "extras": {
             "reversed": int(tr.direction[i] < 0),
             "chunk": int(tr.chunk[i]),
@@ -220,27 +135,27 @@ def render_frame(state: WorldState, session: str, i: int) -> tuple[dict[str, np.
     return images, scan, rec
 
 
+# --------------------------------------------------------------------------------------------- workers
 _STATE: WorldState | None = None
-_OUT: Path | None = None
+_OUT: dict[str, str] = {}
 
 
-def _init_worker(cfg: dict, out: str) -> None:
+def _init_worker(cfg: dict, names: list[str], out: dict[str, str]) -> None:
     global _STATE, _OUT
-    if _STATE is None or _STATE.cfg != cfg:
-        _STATE = build_state(cfg)
-    _OUT = Path(out)
+    if _STATE is None or _STATE.cfg != cfg or set(names) - set(_STATE.sessions):
+        _STATE = build_state(cfg, names)
+    _OUT = out
 
 
-def _work(task: tuple[str, list[int]]) -> list[dict]:
-    session, frames = task
-    assert _STATE is not None and _OUT is not None
-    cams = [c.name for c in _STATE.rig.cameras]
+def _work(task: tuple[str, str, list[int]]) -> list[dict]:
+    session, region, frames = task
+    assert _STATE is not None
+    sdir = Path(_OUT[f"{session}/{region}"])
     recs = []
     for i in frames:
         images, scan, rec = render_frame(_STATE, session, i)
-        sdir = _OUT / session
-        for c in cams:
-            write_image(sdir / f"images/{c}/{i:06d}.png", images[c])
+        for c, img in images.items():
+            write_image(sdir / f"images/{c}/{i:06d}.png", img)
         write_scan(sdir / f"scans/{i:06d}.npy", scan)
         recs.append(rec)
     return recs
@@ -255,49 +170,55 @@ def _progress(total: int, desc: str):
     return tqdm(total=total, desc=desc, unit="frame", dynamic_ncols=True, mininterval=0.5 if interactive else 15.0)
 
 
-def generate(cfg: dict, out: Path, workers: int = 1, chunk: int = 8) -> dict:
-    """Render every session of ``cfg`` into ``out`` (a fresh directory). Returns timing statistics."""
+def _cpu_s() -> float:
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def render_units(
+    cfg: dict, units: dict[tuple[str, str], Path], workers: int = 1, chunk: int = 8
+) -> tuple[dict, WorldState]:
+    """Render each (session, region) of ``units`` into its directory (fresh; a complete session
+    directory of that region's frames afterwards). Returns (timing statistics, the world state)."""
     global _STATE, _OUT
-    t0 = time.perf_counter()
-    state = build_state(cfg)
+    t0, c0 = time.perf_counter(), _cpu_s()
+    names = list(dict.fromkeys(n for n, _ in units))
+    state = build_state(cfg, names)
     t_build = time.perf_counter() - t0
-    writers = {n: SessionWriter(out, n, state.rig) for n in state.sessions}
+    writers = {(n, r): SessionWriter(d.parent, d.name, state.rig) for (n, r), d in units.items()}
     tasks = []
-    for n, ctx in state.sessions.items():
-        idx = list(range(len(ctx.traj.s)))
-        tasks += [(n, idx[a : a + chunk]) for a in range(0, len(idx), chunk)]
-    total = sum(len(t[1]) for t in tasks)
+    for n, r in units:
+        idx = state.sessions[n].frames_in(r).tolist()
+        tasks += [(n, r, idx[a : a + chunk]) for a in range(0, len(idx), chunk)]
+    total = sum(len(t[2]) for t in tasks)
+    out = {f"{n}/{r}": str(d) for (n, r), d in units.items()}
     bar = _progress(total, "synthetic")
     t1 = time.perf_counter()
-    if workers <= 1:
-        _STATE, _OUT = state, out
-        results = map(_work, tasks)
-        pool = None
-    else:
-        _STATE, _OUT = state, out  # inherited by forked workers; spawned ones rebuild it
+    _STATE, _OUT = state, out  # inherited by forked workers; spawned ones rebuild it
+    pool = None
+    if workers > 1 and len(tasks) > 1:
         method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        pool = mp.get_context(method).Pool(workers, initializer=_init_worker, initargs=(cfg, str(out)))
+        pool = mp.get_context(method).Pool(workers, initializer=_init_worker, initargs=(cfg, names, out))
         results = pool.imap(_work, tasks)
+    else:
+        results = map(_work, tasks)
     try:
-        for (n, _frames), recs in zip(tasks, results):
-            for r in recs:
-                writers[n].add_frame(
-                    r["frame_id"],
-                    r["timestamp_us"],
-                    r["position"],
-                    r["quaternion"],
-                    r["region"],
-                    images=None,
-                    has_scan=True,
-                    extras=r["extras"],
-                )
+        for (n, r, _frames), recs in zip(tasks, results):
+            for rec in recs:
+                writers[(n, r)].add_frame(
+                    rec["frame_id"], rec["timestamp_us"], rec["position"], rec["quaternion"], rec["region"],
+                    images=None, has_scan=True, extras=rec["extras"],
+                )  # fmt: skip
             bar.update(len(recs))
     finally:
         bar.close()
         if pool is not None:
             pool.close()
             pool.join()
-        _STATE = None
+        _STATE, _OUT = None, {}
     t_render = time.perf_counter() - t1
     for w in writers.values():
         w.finalize()
@@ -305,68 +226,9 @@ def generate(cfg: dict, out: Path, workers: int = 1, chunk: int = 8) -> dict:
         "frames": total,
         "build_s": round(t_build, 2),
         "render_s": round(t_render, 2),
+        "cpu_s": round(_cpu_s() - c0, 1),
         "frames_per_s": round(total / max(t_render, 1e-9), 2),
         "workers": workers,
+        "load_avg_1min": round(os.getloadavg()[0], 2),
     }
-    meta = {
-        "generator": "bevpr.data.synthetic",
-        "key": dataset_key(cfg),
-        "config": cfg,
-        "regions": {k: list(v) for k, v in state.town.regions.items()},
-        "route_length_m": round(float(state.town.route_s[-1]), 1),
-        "frames": {n: len(ctx.traj.s) for n, ctx in state.sessions.items()},
-        "render_extrinsics": {n: ctx.T_body_cam_render.tolist() for n, ctx in state.sessions.items()},
-        "camera_time_offsets_s": {n: ctx.time_offsets.tolist() for n, ctx in state.sessions.items()},
-        "stats": stats,
-        "complete": True,
-    }
-    write_dataset_manifest(out, "synthetic", list(state.sessions), **meta)
-    return stats
-
-
-def prepare_synthetic(data_cfg: Mapping, options: Mapping | None = None) -> Path:
-    """Generate (or reuse) the synthetic dataset described by ``data_cfg``; returns its root.
-
-    ``options``: ``overwrite`` (regenerate even when complete), ``workers`` (processes, default 2),
-    ``preview`` (write ``preview.png``, a contact sheet of one frame, into the dataset root).
-    """
-    options = _plain(options or {})
-    cfg = synthetic_config(data_cfg)
-    key = dataset_key(cfg)
-    base = Path(str(_plain(data_cfg)["root"]))
-    root = base / key
-    if not is_complete(root) or options.get("overwrite", False):
-        base.mkdir(parents=True, exist_ok=True)
-        tmp = base / f".{key}.tmp-{os.getpid()}"
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        workers = int(options.get("workers", 2) or 1)
-        log.info(
-            "generating synthetic dataset %s (%s world, rig %s) with %d worker(s)",
-            key,
-            cfg["world"]["size"],
-            cfg["rig"],
-            workers,
-        )
-        try:
-            stats = generate(cfg, tmp, workers=workers)
-            if root.exists():
-                shutil.rmtree(root)
-            os.replace(tmp, root)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        log.info("synthetic dataset %s: %s", root, stats)
-    if options.get("preview", False):
-        from bevpr.data.synthetic.preview import write_contact_sheet
-
-        path = write_contact_sheet(root, float(_plain(data_cfg).get("bev_range", 32.0)))
-        log.info("preview written to %s", path)
-    return root
-
-
-def ensure_synthetic(data_cfg: Mapping, workers: int | None = None) -> Path:
-    """The cached dataset root for ``data_cfg``, generating it first when it is not complete."""
-    if workers is None:
-        workers = min(2, os.cpu_count() or 1)
-    return prepare_synthetic(data_cfg, {"workers": workers})
+    return stats, state

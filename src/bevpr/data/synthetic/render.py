@@ -12,18 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bevpr.data.synthetic.scene import (
-    BOX,
-    CYL,
-    ELL,
-    GROUND,
-    LIDAR_REFLECTIVITY,
-    NONE,
-    Mat,
-    Scene,
-    cast_rays,
-    tile_groups,
-)
+from bevpr.data.synthetic.raycast import BOX, CYL, ELL, GROUND, NONE, cast_rays, tile_groups
+from bevpr.data.synthetic.scene import LIDAR_REFLECTIVITY, Mat, Scene
 from bevpr.data.synthetic.textures import (
     FOLIAGE_COLORS,
     GROUND_LIDAR,
@@ -46,7 +36,9 @@ class Appearance:
         brightness: global gain. cast: (3,) RGB gain (colour cast). sun_azimuth_deg /
         sun_elevation_deg: light direction in the map frame. ambient / sun: light strengths.
         noise_sigma: sensor noise std in [0, 1] intensity units. fog_distance: haze e-folding
-        distance, metres. sky_top / sky_horizon: (3,) sky colours. season: summer | autumn | winter.
+        distance, metres. sky_top / sky_horizon: (3,) sky colours. cloud: cloud opacity in [0, 1].
+        ego_light: strength of light carried by the vehicle (headlights, night), falling off as
+        1 / (1 + (d / ego_light_range)^2) with distance d (metres). season: summer | autumn | winter.
     """
 
     brightness: float = 1.0
@@ -59,6 +51,9 @@ class Appearance:
     fog_distance: float = 120.0
     sky_top: tuple[float, float, float] = (0.35, 0.55, 0.85)
     sky_horizon: tuple[float, float, float] = (0.75, 0.82, 0.9)
+    cloud: float = 0.6
+    ego_light: float = 0.0
+    ego_light_range: float = 12.0
     season: str = "summer"
     ground_pal: np.ndarray = field(init=False, repr=False)
     foliage_pal: np.ndarray = field(init=False, repr=False)
@@ -231,8 +226,8 @@ def sky_color(dirs: np.ndarray, app: Appearance) -> np.ndarray:
     sky = hor * (1 - e) + top * e
     z = np.maximum(dirs[:, 2], 0.05)
     cloud = value_noise2(dirs[:, 0] / z, dirs[:, 1] / z, 0.6, seed=9)
-    cloud = np.clip((cloud - 0.55) * 3.0, 0, 1)[:, None] * (dirs[:, 2:3] > 0)
-    return sky * (1 - 0.6 * cloud) + 0.95 * cloud * 0.6
+    cloud = np.clip((cloud - 0.55) * 3.0, 0, 1)[:, None] * (dirs[:, 2:3] > 0) * np.float32(app.cloud)
+    return sky * (1 - cloud) + 0.95 * cloud
 
 
 def render_camera(
@@ -269,6 +264,10 @@ def render_camera(
     if g.any() and tex.shadow is not None:
         lam[g] = np.where(tex.shadowed(hits.point[g, 0], hits.point[g, 1]), 0.0, lam[g])
     light = app.ambient * (0.75 + 0.25 * hits.normal[:, 2]) + app.sun * lam
+    if app.ego_light > 0:  # light from the vehicle: facing surfaces, falling off with distance
+        facing = np.abs(np.sum(hits.normal * dirs, axis=1))
+        d = np.where(np.isfinite(hits.t), hits.t, np.float32(1e6)) / np.float32(app.ego_light_range)
+        light = light + np.float32(app.ego_light) * facing / (1.0 + d * d)
     shaded = col * light[:, None]
     fog = np.exp(-np.where(np.isfinite(hits.t), hits.t, 0.0) / app.fog_distance)[:, None]
     hor = np.asarray(app.sky_horizon, np.float32)
