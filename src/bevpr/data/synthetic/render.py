@@ -9,6 +9,7 @@ the LiDAR frame (the caller moves them into the body frame).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -131,11 +132,19 @@ def shadow_raster(scene: Scene, sun_dir: np.ndarray, ground: GroundMap) -> np.nd
 def pixel_rays(K: np.ndarray, height: int, width: int) -> np.ndarray:
     """Unit ray directions (H*W, 3) in the OpenCV camera frame through pixel centres (row-major)."""
     K = np.asarray(K, dtype=np.float64)
+    return _pixel_rays(K.tobytes(), int(height), int(width))
+
+
+@lru_cache(maxsize=16)
+def _pixel_rays(K_bytes: bytes, height: int, width: int) -> np.ndarray:  # per camera, once per process
+    K = np.frombuffer(K_bytes, dtype=np.float64).reshape(3, 3)
     v, u = np.meshgrid(np.arange(height, dtype=np.float64), np.arange(width, dtype=np.float64), indexing="ij")
     x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0]
     y = (v - K[1, 2]) / K[1, 1]
     d = np.stack([x, y, np.ones_like(x)], axis=-1).reshape(-1, 3)
-    return (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    d.flags.writeable = False
+    return d
 
 
 def albedo(scene: Scene, tex: Textures, app: Appearance, hits) -> tuple[np.ndarray, np.ndarray]:
@@ -273,7 +282,8 @@ def render_camera(
     hor = np.asarray(app.sky_horizon, np.float32)
     shaded = shaded * fog + hor * (1 - fog)
     sky = hits.kind == NONE
-    out = np.where(sky[:, None], sky_color(dirs, app), shaded)
+    out = shaded
+    out[sky] = sky_color(dirs[sky], app)
     out = out * np.asarray(app.cast, np.float32) * (app.brightness * gain)
     if rng is not None and app.noise_sigma > 0:
         out = out + rng.normal(0.0, app.noise_sigma, out.shape).astype(np.float32)
