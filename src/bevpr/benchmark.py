@@ -24,11 +24,13 @@ from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
 from bevpr.evaluate import (
+    _COMMAND,
     build_datamodule,
     evaluation_trainer,
     load_module,
     merge_into_checkpoint_config,
     plain_overrides_to_forced,
+    typed_command,
     user_added_keys,
 )
 
@@ -96,7 +98,7 @@ def run_benchmark(cfg: DictConfig) -> dict:
         f"Benchmark of {cfg.ckpt_path}",
         rows,
         note="test region; held-out sessions, towns (data.seed) and rigs; no retraining",
-        command=" ".join(["python -m bevpr.benchmark", *sys.argv[1:]]),
+        command=typed_command("bevpr.benchmark"),
     )
     write_results(out_dir / "benchmark.json", doc)
     table = markdown_table(doc, columns=list(cfg.metrics))
@@ -112,6 +114,7 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 
 def main() -> None:
+    _COMMAND["line"] = " ".join(["python -m bevpr.benchmark", *sys.argv[1:]])
     sys.argv = [sys.argv[0], *plain_overrides_to_forced(sys.argv[1:])]
     _hydra_main()
 

@@ -28,6 +28,12 @@ log = logging.getLogger(__name__)
 
 CKPT_CONFIG_GROUPS = ("data", "datamodule")  # command-line keys merged into the checkpoint's config
 _PLAIN = re.compile(rf"^({'|'.join(CKPT_CONFIG_GROUPS)})\.[^=]+=")
+_COMMAND = {"line": None}  # the command as the user typed it (before the override rewrite), for results files
+
+
+def typed_command(module: str) -> str:
+    """``python -m <module> <arguments as typed>`` (recorded in results files)."""
+    return _COMMAND["line"] or " ".join([f"python -m {module}", *sys.argv[1:]])
 
 
 def load_module(ckpt_path: str | Path) -> tuple[L.LightningModule, dict]:
@@ -82,7 +88,7 @@ def merge_into_checkpoint_config(train_cfg: DictConfig, cfg: DictConfig, forced:
                 continue
             if not isinstance(node, DictConfig) or leaf not in node:
                 known = sorted(node.keys()) if isinstance(node, DictConfig) else []
-                raise KeyError(
+                raise ValueError(
                     f"{key}: not a key of the checkpoint's config (known under {parent}: {known}); "
                     f"add it with +{key}=<value> if that is meant"
                 )
@@ -138,7 +144,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
         from bevpr.reporting.results import markdown_table, results_doc, summary_rows
 
         rows = summary_rows(Path(str(cfg.ckpt_path)).name, json.loads(summary.read_text())["sessions"])
-        print(markdown_table(results_doc(f"{cfg.split} recall", rows, command=" ".join(sys.argv))))
+        print(markdown_table(results_doc(f"{cfg.split} recall", rows, command=typed_command("bevpr.evaluate"))))
     log.info("%s metrics written to %s", cfg.split, out_dir)
     return metrics
 
@@ -151,6 +157,7 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """Console entry: ``data.*`` / ``datamodule.*`` overrides are accepted as typed (see the module doc)."""
+    _COMMAND["line"] = " ".join(["python -m bevpr.evaluate", *sys.argv[1:]])
     sys.argv = [sys.argv[0], *plain_overrides_to_forced(sys.argv[1:])]
     _hydra_main()
 

@@ -69,7 +69,7 @@ def test_merge_into_checkpoint_config_checks_keys():
     m = merge_into_checkpoint_config(train, ev)
     assert m.data.seed == 7 and list(m.data.test.queries) == ["night"] and m.data.rig == "default"
     assert train.data.seed == 0  # the checkpoint's config is not modified
-    with pytest.raises(KeyError, match=r"data\.sed: not a key of the checkpoint's config .*'seed'.*\+data\.sed="):
+    with pytest.raises(ValueError, match=r"data\.sed: not a key of the checkpoint's config .*'seed'.*\+data\.sed="):
         merge_into_checkpoint_config(train, OmegaConf.create({"data": {"sed": 7}}))
     assert merge_into_checkpoint_config(train, OmegaConf.create({"data": {"new": 1}}), ["data.new"]).data.new == 1
 
@@ -97,7 +97,7 @@ def test_evaluate_refuses_unknown_session_and_typo(ckpt, tmp_path):
     with pytest.raises(PlaceDatasetError, match=r"data\.test\.queries: unknown session 'fog'; the dataset's sessions"):
         run_evaluation(cfg)
     cfg = _eval_cfg("evaluate", f"ckpt_path={ckpt}", "data.revisit_radus=5", f"paths.output_dir={tmp_path}")
-    with pytest.raises(KeyError, match="data.revisit_radus: not a key"):
+    with pytest.raises(ValueError, match="data.revisit_radus: not a key"):
         run_evaluation(cfg)
 
 
