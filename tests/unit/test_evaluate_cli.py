@@ -163,3 +163,12 @@ def test_naive_baseline_runs_on_the_evaluation_split(ckpt, tmp_path):
     # same database, queries and exclusion as the model's evaluation: the paired comparison accepts them
     res = compare_runs(find_runs(ev), find_runs(tmp_path / "naive"), n_boot=200)
     assert res["query"]["a"]["n"] == res["query"]["b"]["n"] == doc["rows"][0]["metrics"]["R@1"]["n"]
+
+
+def test_heldout_sessions_of_the_default_world():
+    from bevpr.benchmark import heldout_sessions
+
+    with initialize_config_dir(CONF, version_base="1.3"):
+        data = compose("train", overrides=["data.test.queries=[night]"]).data
+    s = heldout_sessions(data)
+    assert s[0] == "night" and "db" not in s and "query" in s and len(s) == len(set(s))
