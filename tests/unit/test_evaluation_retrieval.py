@@ -33,7 +33,7 @@ def test_hand_case_metrics_counts_and_table():
     assert q["has_positive"].tolist() == [True, True, True, False]
     assert q["nearest_positive_m"] == pytest.approx([0.5, 1.0, 1.0, 70.0])
     assert q["first_correct_rank"].tolist() == [1, 2, 4, 0]
-    assert q["top_k"].shape == (4, 3) and q["top1_correct"].tolist() == [True, False, False, False]
+    assert q["top_k"].shape == (4, 4) and q["top1_correct"].tolist() == [True, False, False, False]
     for key in ("R@1", "R@2", "R@1_at_75m"):
         correct, evaluated = r.hits(key)
         assert (int(correct[evaluated].sum()), int(evaluated.sum())) == r.counts[key]

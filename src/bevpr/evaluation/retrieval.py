@@ -142,7 +142,8 @@ def evaluate_retrieval(
         n_values: N of Recall@N at the revisit radius; clipped to N <= |db|.
         radii: metres; R@1 / R@5 and the evaluated query count at each.
         revisit_radius: metres; the main radius (``has_positive``, ``R@N``).
-        top_k: retrieved places kept per query in the table (the search goes deeper when a metric needs it).
+        top_k: retrieved places kept per query in the table (at least 5; the search goes deeper when a metric
+            needs it).
         db_yaw, q_yaw: (N,), (M,) radians, with ``db_polar`` / ``q_polar`` (N, ...) / (M, ...) polar BEVs:
             yaw error of each query's top-1 pair by phase correlation.
         db_branches, q_branches: name -> (N, Db) / (M, Db) descriptors of one branch each (R@1/5 per branch).
@@ -218,7 +219,7 @@ def evaluate_retrieval(
         est = estimate_pair_yaws(_as_torch(q_polar), _as_torch(db_polar)[top1])
         yaw_err = yaw_errors_deg(est, np.asarray(q_yaw), np.asarray(db_yaw)[nn[:, 0]])
         metrics.update(yaw_error_summary(yaw_err[correct[:, 0]], yaw_err[has_pos]))
-    k = min(int(top_k), depth)
+    k = min(max(int(top_k), 5), depth)  # the R@5-at-radius recalls are recomputed from the table
     queries = {
         "has_positive": has_pos,
         "nearest_positive_m": nearest,
