@@ -123,3 +123,16 @@ def test_repository_readme_tables_are_up_to_date():
 
     root = Path(__file__).resolve().parents[2]
     assert readme.main([str(root / "README.md"), "--check"]) == 0, "run python -m bevpr.reporting.readme"
+
+
+def test_table_cli_json_and_old_runs_skipped(tmp_path, capsys):
+    from bevpr.reporting.table import main
+
+    _run(tmp_path / "runs" / "s0", 0, np.arange(40) < 30)
+    old = tmp_path / "runs" / "old"
+    old.mkdir()
+    (old / "test_queries.csv").write_text("query_id,session,frame_id,x,y,yaw,top1_correct\nq/1,query,1,0,0,0,1\n")
+    assert main([str(tmp_path / "runs"), "--json", str(tmp_path / "t.json"), "--metrics", "R@1"]) == 0
+    assert "75.0 (30/40) [" in capsys.readouterr().out
+    assert read_results(tmp_path / "t.json")["rows"][0]["metrics"]["R@1"]["k"] == 30
+    assert main([str(tmp_path / "nothing")]) == 2 and "no such run folder" in capsys.readouterr().err

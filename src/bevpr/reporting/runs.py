@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import yaml
 
 from bevpr.reporting.run_files import QueryTable, read_query_table
 
+log = logging.getLogger(__name__)
 IGNORED_FOR_GROUPING = ("seed", "paths", "ckpt_path", "test_after_fit")
 
 
@@ -42,8 +44,11 @@ class Run:
         )
 
 
-def find_runs(root: Path, stage: str = "test") -> list[Run]:
-    """Every run folder at or under ``root`` holding ``<stage>_queries.csv`` (sorted by path)."""
+def find_runs(root: Path, stage: str = "test", skip_unreadable: bool = False) -> list[Run]:
+    """Every run folder at or under ``root`` holding ``<stage>_queries.csv`` (sorted by path).
+
+    ``skip_unreadable``: leave out (with a warning) runs whose table cannot be read (e.g. written by an older
+    bevpr without ``has_positive``) instead of raising."""
     root = Path(root)
     if not root.exists():
         raise FileNotFoundError(f"{root}: no such run folder")
@@ -59,7 +64,14 @@ def find_runs(root: Path, stage: str = "test") -> list[Run]:
         )
         cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path else {}
         seed = cfg.get("seed") if isinstance(cfg, dict) else None
-        runs.append(Run(f.parent, cfg or {}, None if seed is None else int(seed), read_query_table(f)))
+        try:
+            table = read_query_table(f)
+        except ValueError as e:
+            if not skip_unreadable:
+                raise
+            log.warning("skipped: %s", e)
+            continue
+        runs.append(Run(f.parent, cfg or {}, None if seed is None else int(seed), table))
     return runs
 
 

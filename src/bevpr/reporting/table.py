@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -135,7 +136,7 @@ def _summary_metrics(members: list[Run], session: str, keys: list[str]) -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("roots", nargs="*", default=["outputs/train"])
     ap.add_argument("--runs", action="store_true", help="one row per run (older table)")
@@ -146,14 +147,21 @@ def main(argv: list[str] | None = None) -> None:
     roots = [Path(r) for r in args.roots]
     if args.runs:
         print(markdown(collect(roots)))
-        return
-    runs = [r for root in roots for r in find_runs(root)]
+        return 0
+    logging.basicConfig(level=logging.WARNING, format="bevpr.reporting.table: %(message)s")
+    try:
+        runs = [r for root in roots for r in find_runs(root, skip_unreadable=True)]
+        rows = aggregate(runs, args.metrics)
+    except (FileNotFoundError, ValueError) as e:  # QuerySetMismatch is a ValueError
+        print(f"bevpr.reporting.table: {e}", file=sys.stderr)
+        return 2
     argv_s = " ".join(argv if argv is not None else sys.argv[1:])
-    doc = results_doc(args.title, aggregate(runs, args.metrics), command=f"python -m bevpr.reporting.table {argv_s}")
+    doc = results_doc(args.title, rows, command=f"python -m bevpr.reporting.table {argv_s}")
     if args.json:
         write_results(args.json, doc)
     print(markdown_table(doc, args.metrics))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
