@@ -91,8 +91,15 @@ def run_benchmark(cfg: DictConfig) -> dict:
         trainer, callbacks = evaluation_trainer(cfg)
         trainer.test(module, datamodule=dm, verbose=False)
         evals = next(cb.evaluations["test"] for cb in callbacks if hasattr(cb, "evaluations"))
-        write_stage_files(out_dir / suite["name"], "test", evals)
+        suite_dir = out_dir / suite["name"]
+        write_stage_files(suite_dir, "test", evals)
+        # the suite's merged config and label: bevpr.reporting.table then groups the benchmarks of several
+        # seeds per suite (mean +- std), bevpr.compare pairs them by seed
+        atomic_write_text(suite_dir / "checkpoint_config.yaml", OmegaConf.to_yaml(merged, resolve=True))
         over = " ".join(f"{k}={v}" for k, v in suite["overrides"].items()) or "-"
+        atomic_write_text(
+            suite_dir / "run_label.txt", f"{suite['name']} ({over})\n" if suite["overrides"] else "world\n"
+        )
         rows += summary_rows(suite["name"], {s: session_summary(ev) for s, ev in evals.items()}, {"overrides": over})
     doc = results_doc(
         f"Benchmark of {cfg.ckpt_path}",

@@ -142,6 +142,25 @@ def test_benchmark_suites_and_run(ckpt, tmp_path):
     assert r1["n"] > 0 and r1["block"][0] <= r1["value"] <= r1["block"][1]
     assert (out / "benchmark.md").read_text().startswith("| model / run | session |")
     assert (out / "world" / "test_queries.csv").is_file()
+    # the benchmark of a second seed's checkpoint: bevpr.reporting.table gives mean +- std per suite and session
+    from bevpr.reporting.runs import find_runs
+    from bevpr.reporting.table import aggregate
+
+    ck = torch.load(ckpt, weights_only=False)
+    ck["hyper_parameters"]["cfg"]["seed"] = 1
+    torch.save(ck, tmp_path / "seed1.ckpt")
+    out1 = tmp_path / "bench1"
+    run_benchmark(
+        _eval_cfg(
+            "benchmark", f"ckpt_path={tmp_path / 'seed1.ckpt'}", "datamodule.num_workers=0", f"paths.output_dir={out1}"
+        )
+    )
+    rows = aggregate(find_runs(out) + find_runs(out1), metrics=("R@1",))
+    assert [(r["label"], r["session"], r["seeds"]) for r in rows] == [
+        ("world", "query", [0, 1]),
+        ("world", "night", [0, 1]),
+    ]
+    assert rows[1]["metrics"]["R@1"]["std"] == 0.0 and rows[1]["metrics"]["R@1"]["value"] == r1["value"]
 
 
 def test_naive_baseline_runs_on_the_evaluation_split(ckpt, tmp_path):

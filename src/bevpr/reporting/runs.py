@@ -27,7 +27,11 @@ class Run:
 
     @property
     def label(self) -> str:
-        """Command-line overrides without the seed (``.hydra/overrides.yaml``), else the model's choices."""
+        """``run_label.txt`` (benchmark suites), else the command-line overrides without the seed
+        (``.hydra/overrides.yaml``), else the model's choices."""
+        lf = self.path / "run_label.txt"
+        if lf.is_file():
+            return lf.read_text().strip()
         ov = self.path / ".hydra" / "overrides.yaml"
         if ov.is_file():
             items = [o for o in (yaml.safe_load(ov.read_text()) or []) if not str(o).lstrip("+").startswith("seed=")]
