@@ -24,7 +24,7 @@ ckpt_path: null       # resume: `last` (newest last.ckpt of this run dir, else o
 test_after_fit: true  # evaluate the best checkpoint (val/R@1) on the test split at the end
 
 model:
-  num_rings: 40
+  num_rings: 40            # polar grid (R, S) of every BEV model: the one definition (lidar.* interpolate it)
   num_sectors: 120
   bev_channels: 128
   yaw_temperature: 10.0
@@ -36,10 +36,9 @@ datamodule:
   batch_size: 16           # frames per batch = 8 pairs of positives
   eval_batch_size: 32
   num_workers: 2
-  input: null              # null: from the model (panorama encoder -> panorama, BEV encoders -> images)
-  load_scans: null         # null: from the model (fusion needs LiDAR)
+  # what to load (images or a panorama, LiDAR scans) comes from the model: PlaceModel.input_spec
   image_size: null         # null: images as stored; (H, W) resizes them (intrinsics adjusted)
-  panorama_size: ${oc.select:encoder.panorama_size,null}
+  panorama_size: [64, 256] # Hp, Wp of the equirectangular panorama (encoder=panorama; paper: [160, 768] on NCLT)
   panorama_elevation_deg: null   # null: the band every camera sees, from the rig calibration
   augment:
     enabled: true

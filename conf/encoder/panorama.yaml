@@ -4,4 +4,4 @@
 _target_: bevpr.models.encoders.panorama.PanoramaEncoder
 in_channels: ${backbone.out_channels}
 out_channels: 256        # descriptor dimension
-panorama_size: [64, 256]   # Hp, Wp of the equirectangular panorama built by the data pipeline (CPU-sized default; paper: 160x768 NCLT)
+# The panorama's size is a data-pipeline setting: datamodule.panorama_size (paper: [160, 768] on NCLT).

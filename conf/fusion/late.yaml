@@ -2,8 +2,6 @@
 # CNN + GeM and the panorama descriptor, each 128-d and L2-normalized, concatenated (256-d).
 # Needs encoder=panorama:  python -m bevpr.train encoder=panorama fusion=late
 _target_: bevpr.models.fusion.LateFusion
-mode: late
-needs_lidar: true
 visual_dim: ${encoder.out_channels}  # GeM keeps the panorama encoder's channels; projected to branch_dim
 branch_dim: 128
 out_channels: ${encoder.out_channels} # what the aggregator (GeM) receives: unchanged

@@ -3,8 +3,6 @@
 # by default) and the same aggregator describes the fused BEV. Needs encoder=vanilla|deformable.
 # Per-branch descriptors ("visual", "lidar") come with the model output for per-branch recall.
 _target_: bevpr.models.fusion.MiddleFusion
-mode: middle
-needs_lidar: true
 lidar_encoder: ${lidar}
 visual_channels: ${encoder.out_channels}
 lidar_channels: ${lidar.out_channels}

@@ -19,6 +19,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.data.inputs import build_datamodule
 
 log = logging.getLogger(__name__)
 
@@ -39,9 +40,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     data_cfg = OmegaConf.merge(train_cfg.data, cfg.get("data") or {})
     dm_cfg = OmegaConf.merge(train_cfg.datamodule, cfg.get("datamodule") or {})
     dm_cfg.data = data_cfg
-    dm_cfg.input = getattr(module.model.encoder, "input", "images")
-    dm_cfg.load_scans = bool(getattr(module.model, "needs_lidar", False))
-    datamodule = instantiate(dm_cfg)
+    datamodule = build_datamodule(dm_cfg, module.model.input_spec)
     out_dir = Path(cfg.paths.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))

@@ -346,8 +346,8 @@ class Localizer:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.cfg = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-        self.is_bev = bool(getattr(model, "is_bev", getattr(model.encoder, "input", "images") == "images"))
-        self.needs_lidar = bool(getattr(model, "needs_lidar", False))
+        self.input_spec = model.input_spec
+        self.is_bev, self.needs_lidar = self.input_spec.images, self.input_spec.scans
         self._fingerprint = fingerprint
         self.checkpoint_path: str | None = None
         self.map: LocalizationMap | None = None
@@ -430,17 +430,11 @@ class Localizer:
         )
         dm = self.cfg.get("datamodule") or {}
         data = self.cfg.get("data") or {}
-        enc = self.cfg.get("encoder") or {}
-        pano = None
-        if not self.is_bev:
-            pano = dm.get("panorama_size") or enc.get("panorama_size") or (128, 512)
         return PlaceDataset(
             split,
             image_hw=dm.get("image_size"),
-            want_images=self.is_bev,
-            panorama_hw=pano,
+            **self.input_spec.dataset_kwargs(dm.get("panorama_size")),
             panorama_elevation_deg=dm.get("panorama_elevation_deg"),
-            load_scans=self.needs_lidar,
             max_points=int(data.get("max_points", 16384)),
             camera_augment=None,
             random_yaw=False,

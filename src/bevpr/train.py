@@ -17,6 +17,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.data.inputs import build_datamodule
 
 log = logging.getLogger(__name__)
 
@@ -63,14 +64,8 @@ def run_training(cfg: DictConfig) -> dict:
     L.seed_everything(int(cfg.seed), workers=True)
 
     module = PlaceRecognitionModule(cfg)
-    model = module.model
     dm_cfg = cfg.datamodule
-    overrides = {}
-    if dm_cfg.get("input") is None:
-        overrides["input"] = getattr(model.encoder, "input", "images")
-    if dm_cfg.get("load_scans") is None:
-        overrides["load_scans"] = bool(getattr(model, "needs_lidar", False))
-    datamodule = instantiate(dm_cfg, **overrides)
+    datamodule = build_datamodule(dm_cfg, module.model.input_spec)
 
     callbacks = _instantiate_callbacks(cfg.get("callbacks"))
     logger = None

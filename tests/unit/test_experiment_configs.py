@@ -43,6 +43,13 @@ TINY_ENCODER = {
 }
 
 
+FUSION_MODES = {None: "none", "bevpr.models.fusion.MiddleFusion": "middle", "bevpr.models.fusion.LateFusion": "late"}
+
+
+def fusion_mode(cfg) -> str:
+    return FUSION_MODES[cfg.fusion.get("_target_")]
+
+
 def compose_train(*overrides, hydra_cfg=False):
     with initialize_config_dir(str(CONF), version_base="1.3"):
         return compose("train", overrides=list(overrides), return_hydra_config=hydra_cfg)
@@ -59,7 +66,7 @@ def test_experiment_composes_and_builds(name):
     enc, agg, fusion = EXPECTED[name]
     cfg = compose_train(f"+experiment={name}")
     assert cfg.encoder._target_.endswith(enc) and cfg.aggregator._target_.endswith(agg)
-    assert cfg.fusion.mode == fusion
+    assert fusion_mode(cfg) == fusion
     assert cfg.paths.root == f"outputs/experiments/{name}"
     kind = enc.replace("BEVEncoder", "").replace("Encoder", "")
     small = compose_train(f"+experiment={name}", *TINY, *TINY_ENCODER[kind])
@@ -70,7 +77,9 @@ def test_experiment_composes_and_builds(name):
 @pytest.mark.parametrize("name,data", [("table2_deformable_fusion", "nclt"), ("table1_panorama_fusion", "oxford")])
 def test_experiments_compose_with_the_paper_datasets(name, data):
     c = compose_train(f"+experiment={name}", f"data={data}")
-    assert c.data.name == data and c.encoder._target_.endswith(EXPECTED[name][0]) and c.fusion.mode == EXPECTED[name][2]
+    assert (
+        c.data.name == data and c.encoder._target_.endswith(EXPECTED[name][0]) and fusion_mode(c) == EXPECTED[name][2]
+    )
 
 
 @pytest.mark.parametrize(

@@ -194,11 +194,15 @@ def test_late_fusion_descriptor_and_branches():
 
 
 @pytest.mark.parametrize("fusion,needs", [("none", False), ("lidar", True), ("late", True)])
-def test_fusion_configs_declare_needs_lidar(fusion, needs):
+def test_fusion_decides_whether_the_model_consumes_scans(fusion, needs):
     enc = "panorama" if fusion == "late" else "vanilla"
-    cfg = compose_cfg(f"encoder={enc}", f"fusion={fusion}", "debug=fast")
-    assert cfg.fusion.needs_lidar is needs
-    assert cfg.aggregator.in_channels == cfg.fusion.out_channels
+    small = ["encoder.out_channels=16"] if enc == "panorama" else ["encoder.grid_size=8", "model.num_rings=16"]
+    cfg = compose_cfg(f"encoder={enc}", f"fusion={fusion}", "debug=fast", *small)
+    spec = build_place_model(cfg).input_spec
+    assert spec.scans is needs and spec.kind == ("panorama" if enc == "panorama" else "images")
+    assert spec.polar_grid == (None if enc == "panorama" else (16, cfg.model.num_sectors))
+    fused = cfg.fusion.out_channels if fusion == "lidar" else cfg.encoder.out_channels
+    assert cfg.aggregator.in_channels == fused
     if fusion == "lidar":
         assert cfg.fusion.out_channels == cfg.encoder.out_channels + cfg.lidar.out_channels
         assert (cfg.lidar.num_rings, cfg.lidar.num_sectors) == (cfg.model.num_rings, cfg.model.num_sectors)

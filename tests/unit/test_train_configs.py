@@ -69,7 +69,7 @@ def test_defaults_are_the_deformable_dft_method():
     assert cfg["trainer"]["accelerator"] == "cpu" and cfg["fusion"]["_target_"] is None
     pano = _resolve(_compose(["encoder=panorama"]))
     assert pano["aggregator"]["_target_"].endswith("GeMHead")
-    assert pano["datamodule"]["panorama_size"] == pano["encoder"]["panorama_size"]
+    assert "panorama_size" not in pano["encoder"] and len(pano["datamodule"]["panorama_size"]) == 2
 
 
 def test_encoder_picks_its_aggregator():

@@ -11,7 +11,7 @@
   Used by PlaceModel as ``descriptor, branches = fusion(panorama_descriptor, batch)``.
 
 Both read ``batch["points"]`` (B, P, 4) body frame and ``batch["points_valid"]`` (B, P); the
-DataModule loads scans only when the model needs them (``fusion.needs_lidar``).
+DataModule loads scans only when the model declares them (``PlaceModel.input_spec.scans``: any fusion).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def _points(batch: dict, who: str) -> tuple[torch.Tensor, torch.Tensor | None]:
     if keys.POINTS not in batch:
         raise KeyError(
             f"{who} needs LiDAR points, but the batch has no '{keys.POINTS}': the data pipeline must load scans "
-            f"(PlaceDataModule(load_scans=True), set from fusion.needs_lidar) and the dataset must have scans"
+            f"(bevpr.data.inputs.build_datamodule from PlaceModel.input_spec) and the dataset must have scans"
         )
     return batch[keys.POINTS], batch.get(keys.POINTS_VALID)
 
@@ -44,7 +44,8 @@ class MiddleFusion(nn.Module):
         visual_channels: Cv (``${encoder.out_channels}``).
         lidar_channels: Cl, checked against the encoder (``${lidar.out_channels}``); None: the encoder's.
         out_channels: Cv + Cl, checked (``${add:...}`` in the config); None: computed.
-        mode, needs_lidar: config-visible constants ("middle", True); anything else is refused.
+        mode, needs_lidar: class constants ("middle", True), accepted as arguments for configs saved in older
+            checkpoints; anything else is refused.
     """
 
     mode = "middle"

@@ -1,6 +1,6 @@
 """PlaceModel: images (+ LiDAR) of a place -> descriptor (and polar BEV for the yaw head).
 
-Flow (DESIGN.md): backbone over every view -> encoder -> Cartesian BEV (B, C, X, Y) ->
+Flow (docs/design.md): backbone over every view -> encoder -> Cartesian BEV (B, C, X, Y) ->
 ``cartesian_to_polar`` -> polar BEV (B, C, R, S) -> [middle fusion with a LiDAR polar BEV] ->
 aggregator -> descriptor. The panorama encoder instead returns an image feature map for GeM, and late
 fusion concatenates descriptors. A plain ``nn.Module``: no Lightning needed for inference.
@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from bevpr.data import keys
+from bevpr.data.inputs import InputSpec
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.models.yaw import YawHead
 
@@ -31,25 +32,34 @@ class PlaceModel(nn.Module):
         aggregator: nn.Module,
         fusion: nn.Module | None = None,
         yaw_head: YawHead | None = None,
-        num_rings: int = 40,
-        num_sectors: int = 120,
+        num_rings: int | None = None,
+        num_sectors: int | None = None,
     ):
+        """``num_rings``/``num_sectors``: the polar grid (R, S) of BEV models (``model.num_rings``,
+        ``model.num_sectors``: the only place the grid is set); unused by the panorama encoder."""
         super().__init__()
         self.backbone = backbone
         self.encoder = encoder
         self.aggregator = aggregator
         self.fusion = fusion
         self.yaw_head = yaw_head
-        self.num_rings = num_rings
-        self.num_sectors = num_sectors
+        kind = getattr(encoder, "input", "images")  # each encoder class declares what it consumes
+        grid = None if kind != "images" or num_rings is None or num_sectors is None else (num_rings, num_sectors)
+        self._input_spec = InputSpec(kind=kind, scans=fusion is not None, polar_grid=grid)
+        self.num_rings, self.num_sectors = grid if grid is not None else (None, None)
+
+    @property
+    def input_spec(self) -> InputSpec:
+        """What this model consumes (:class:`bevpr.data.inputs.InputSpec`): the data is built from it."""
+        return self._input_spec
 
     @property
     def is_bev(self) -> bool:
-        return getattr(self.encoder, "input", "images") == "images"
+        return self._input_spec.images
 
     @property
     def needs_lidar(self) -> bool:
-        return self.fusion is not None
+        return self._input_spec.scans
 
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
         """(B, V, 3, H, W) -> (B, V, C, h, w): the backbone over all views at once."""

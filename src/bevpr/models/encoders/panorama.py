@@ -13,12 +13,11 @@ class PanoramaEncoder(nn.Module):
     ReLU keeps the map non-negative, as GeM pooling expects.
     """
 
-    input = "panorama"
+    input = "panorama"  # what the data must provide (PlaceModel.input_spec); any size (datamodule.panorama_size)
 
-    def __init__(self, in_channels: int, out_channels: int = 256, panorama_size: tuple[int, int] = (128, 512)):
+    def __init__(self, in_channels: int, out_channels: int = 256):
         super().__init__()
         self.out_channels = out_channels
-        self.panorama_size = tuple(panorama_size)  # (Hp, Wp) the data pipeline renders
         self.proj = nn.Sequential(
             nn.Conv2d(in_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels), nn.ReLU()
         )
