@@ -31,7 +31,6 @@ Conventions (DESIGN.md; all decisions here):
 
 from __future__ import annotations
 
-import logging
 import os
 import re
 from collections.abc import Sequence
@@ -39,25 +38,23 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
-from bevpr.data.format import (
-    CameraCalibration,
-    PlaceDatasetError,
-    RigCalibration,
-    write_dataset_manifest,
-    write_image,
-    write_scan,
+from bevpr.data.conversion import (
+    Candidates,
+    Converter,
+    as_dict,
+    options_from_config,
+    raw_root,
+    read_raw_image,
+    run_conversion,
+    run_frame,
 )
+from bevpr.data.format import CameraCalibration, RigCalibration
 from bevpr.data.raw_utils import (
     F_FLIP,
     CalibrationMismatchError,
     ConversionReport,
     RawDataError,
-    RegionSpec,
-    assign_regions,
-    auto_val_center,
-    convert_session,
     crop_and_resize,
     flip_pose,
     interpolate_poses,
@@ -65,12 +62,9 @@ from bevpr.data.raw_utils import (
     read_numeric_csv,
     require_file,
     se3_from_xyz_rpy_batch,
-    subsample_by_distance,
 )
 from bevpr.geometry.camera import rotate_cw_camera_transform, rotate_intrinsics_cw
 from bevpr.geometry.transforms import matrix_to_quat, se3_from_xyz_rpy
-
-log = logging.getLogger(__name__)
 
 VELODYNE_SYNC_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("z", "<u2"), ("intensity", "u1"), ("laser", "u1")])
 VELODYNE_SCALE = 0.005  # metres per unit
@@ -258,42 +252,31 @@ def _init_worker(u2d_paths: dict, cache_dir, crop, out_hw, scan_max_range) -> No
     _STATE["crop"], _STATE["out_hw"], _STATE["max_range"] = crop, out_hw, scan_max_range
 
 
+def _load_frame(job: dict) -> tuple[dict, np.ndarray]:
+    """One frame's converted images {CamN: RGB} and scan (N, 4) in our body frame (worker side)."""
+    images = {}
+    for cam, src in job["images"].items():
+        img = read_raw_image(src, cv2.IMREAD_COLOR)
+        mu, mv = _STATE["maps"][cam]
+        if img.shape[:2] != mu.shape:
+            raise CalibrationMismatchError(
+                f"{src}: image is {img.shape[1]}x{img.shape[0]} (width x height) but its undistortion map "
+                f"{_STATE['u2d_paths'][cam]} is {mu.shape[1]}x{mu.shape[0]}"
+            )
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        images[cam] = process_image(img, mu, mv, _STATE["crop"], _STATE["out_hw"])
+    pts = read_velodyne_sync(job["scan"])
+    pts[:, 1:3] *= -1.0  # NCLT body (z down) -> ours (z up): p = F p
+    if _STATE["max_range"]:
+        pts = pts[np.linalg.norm(pts[:, :2], axis=1) <= float(_STATE["max_range"])]
+    return images, pts
+
+
 def _frame_job(job: dict) -> dict:
-    """Convert one frame (worker side). Returns {"frame_id", "ok"} or with "reason"/"detail"."""
-    fid = job["frame_id"]
-    try:
-        images = {}
-        for cam, src in job["images"].items():
-            img = cv2.imread(src, cv2.IMREAD_COLOR)
-            if img is None:
-                raise RawDataError(f"{src}: cannot read or decode image")
-            mu, mv = _STATE["maps"][cam]
-            if img.shape[:2] != mu.shape:
-                raise CalibrationMismatchError(
-                    f"{src}: image is {img.shape[1]}x{img.shape[0]} (width x height) but its undistortion map "
-                    f"{_STATE['u2d_paths'][cam]} is {mu.shape[1]}x{mu.shape[0]}"
-                )
-            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-            images[cam] = process_image(img, mu, mv, _STATE["crop"], _STATE["out_hw"])
-        pts = read_velodyne_sync(job["scan"])
-        pts[:, 1:3] *= -1.0  # NCLT body (z down) -> ours (z up): p = F p
-        if _STATE["max_range"]:
-            pts = pts[np.linalg.norm(pts[:, :2], axis=1) <= float(_STATE["max_range"])]
-    except CalibrationMismatchError:
-        raise
-    except RawDataError as e:
-        return {"frame_id": fid, "ok": False, "reason": "unreadable input", "detail": str(e)}
-    for cam, img in images.items():
-        write_image(job["out_images"][cam], img)
-    write_scan(job["out_scan"], pts)
-    return {"frame_id": fid, "ok": True}
+    return run_frame(job, _load_frame)
 
 
 # --------------------------------------------------------------------------------------------- conversion
-def _cfg_dict(cfg) -> dict:
-    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-
-
 def _find_ground_truth(raw: Path, session: str, patterns: Sequence[str]) -> Path:
     tried = [raw / p.format(session=session) for p in patterns]
     for p in tried:
@@ -309,7 +292,7 @@ def _list_stems(d: Path, suffix: str) -> tuple[np.ndarray, list[str]]:
     return np.array([int(n[: -len(suffix)]) for n in names], dtype=np.int64), names
 
 
-def _candidates(raw: Path, session: str, conv: dict, cams: list[int], report: ConversionReport) -> dict:
+def _candidates(raw: Path, session: str, conv: dict, cams: list[int], report: ConversionReport) -> Candidates:
     """Scan timestamps with a ground-truth pose, all camera images and a well-sized scan file."""
     vdir = raw / conv["paths"]["velodyne"].format(session=session)
     ts, names = _list_stems(vdir, ".bin")
@@ -321,7 +304,6 @@ def _candidates(raw: Path, session: str, conv: dict, cams: list[int], report: Co
         report.skip(session, "ground-truth rows dropped (NaN or repeated timestamp)", str(gt_path), dropped)
     gt_pos, gt_q = ned_poses_to_map(gt_v)
     pos, quat, ok = interpolate_poses(gt_t, gt_pos, gt_q, ts, int(conv["pose_max_gap_us"]))
-    # native NED planar position (regions are defined there): x = map x, y_ned = -map y
     keep = ok.copy()
     if (~ok).any():
         report.skip(
@@ -337,14 +319,11 @@ def _candidates(raw: Path, session: str, conv: dict, cams: list[int], report: Co
         m = match_nearest(ts, cts, int(conv["image_tolerance_us"]))
         miss = keep & (m < 0)
         if miss.any():
+            missing = idir / f"Cam{cam}" / f"{ts[np.flatnonzero(miss)[0]]}{conv['image_suffix']}"
             report.skip(
-                session,
-                f"missing Cam{cam} image within {conv['image_tolerance_us']} us",
-                str(idir / f"Cam{cam}" / f"{ts[np.flatnonzero(miss)[0]]}{conv['image_suffix']}"),
-                int(miss.sum()),
+                session, f"missing Cam{cam} image within {conv['image_tolerance_us']} us", str(missing), int(miss.sum())
             )
             if conv.get("strict"):
-                missing = idir / f"Cam{cam}" / f"{ts[np.flatnonzero(miss)[0]]}{conv['image_suffix']}"
                 raise RawDataError(f"{missing}: image is missing (no Cam{cam} image within the tolerance)")
         keep &= m >= 0
         img_files[cam] = np.array([str(idir / f"Cam{cam}" / cnames[j]) if j >= 0 else "" for j in m], dtype=object)
@@ -362,14 +341,15 @@ def _candidates(raw: Path, session: str, conv: dict, cams: list[int], report: Co
             read_velodyne_sync(vdir / names[i])  # raises, naming the file
     keep &= ~bad
     idx = np.flatnonzero(keep)
-    return {
-        "ts": ts[idx],
-        "scan": [str(vdir / names[i]) for i in idx],
-        "images": {cam: img_files[cam][idx] for cam in cams},
-        "pos": pos[idx],
-        "quat": quat[idx],
-        "gt_path": str(gt_path),
-    }
+    scans = [str(vdir / names[i]) for i in idx]
+    images = {f"Cam{cam}": img_files[cam][idx] for cam in cams}
+    return Candidates(
+        timestamp_us=ts[idx],
+        position=pos[idx],
+        quaternion=quat[idx],
+        job=lambda i: {"scan": scans[i], "images": {c: str(v[i]) for c, v in images.items()}},
+        native_xy=pos[idx, :2] * np.array([1.0, -1.0]),  # regions are in NED: x north, y east = -map y
+    )
 
 
 def prepare_nclt(data_cfg, options=None, **_) -> Path:
@@ -381,24 +361,16 @@ def prepare_nclt(data_cfg, options=None, **_) -> Path:
     ``<root>/conversion_report.json``); with ``data.convert.strict`` the first one raises instead.
     Calibration problems (missing file, image size vs undistortion map) always raise.
     """
-    cfg = _cfg_dict(data_cfg)
-    opts = _cfg_dict(options or {})
+    cfg = as_dict(data_cfg)
     conv = cfg["convert"]
-    if opts.get("strict") is not None:
-        conv["strict"] = bool(opts["strict"])
-    if not cfg.get("raw_root"):
-        raise PlaceDatasetError("data.raw_root is not set: pass data.raw_root=/path/to/nclt (see docs/datasets.md)")
-    raw = Path(cfg["raw_root"]).expanduser()
-    if not raw.is_dir():
-        raise RawDataError(f"{raw}: data.raw_root does not exist")
+    options = options_from_config(conv, as_dict(options))
+    conv["strict"] = options.strict
+    raw = raw_root(cfg, "nclt")
     root = Path(cfg["root"]).expanduser()
     root.mkdir(parents=True, exist_ok=True)
-    overwrite = bool(opts.get("overwrite", False))
-    workers = int(opts.get("workers", 1) or 1)
     cams = [int(c) for c in conv["cameras"]]
     out_hw = [int(v) for v in cfg["image_size"]]
     crop = conv.get("crop")
-    report = ConversionReport()
 
     # calibration, once
     cam_dir = raw / conv["paths"]["cam_params"]
@@ -407,84 +379,23 @@ def prepare_nclt(data_cfg, options=None, **_) -> Path:
         p = raw / conv["paths"]["u2d"] / conv["u2d_name"].format(cam=cam)
         require_file(p, f"Ladybug3 undistortion map for Cam{cam}")
         u2d_paths[f"Cam{cam}"] = str(p)
-    cache_dir = root / ".cache"
-    _init_worker(u2d_paths, cache_dir, crop, out_hw, conv.get("scan_max_range"))  # parses/caches maps once
-    stored_wh = {}
-    for cam in cams:
-        mu, _ = _STATE["maps"][f"Cam{cam}"]
-        stored_wh[cam] = (mu.shape[1], mu.shape[0])
+    worker_args = (u2d_paths, root / ".cache", crop, out_hw, conv.get("scan_max_range"))
+    _init_worker(*worker_args)  # parses (and caches) the undistortion maps once
+    stored_wh = {cam: _STATE["maps"][f"Cam{cam}"][0].shape[::-1] for cam in cams}
     calib = RigCalibration(
         tuple(camera_calibration(c, cam_dir, stored_wh[c], crop, out_hw, conv["T_body_lb3"]) for c in cams),
         F_FLIP @ ssc_to_homo(T_BODY_VELODYNE_SSC),
     )
-
-    # frames of every session (poses first: the validation centre may depend on them)
-    sessions = [str(s) for s in cfg["sessions"]]
-    cand = {s: _candidates(raw, s, conv, cams, report) for s in sessions}
-    kept = {}
-    for s in sessions:
-        k = subsample_by_distance(cand[s]["pos"][:, :2], float(conv["subsample_distance"]))
-        if conv.get("max_frames"):
-            k = k[: int(conv["max_frames"])]
-        kept[s] = k
-        if len(k) == 0:
-            raise RawDataError(f"{raw}: session {s} has no convertible frame")
-    spec = RegionSpec.from_cfg(cfg["regions"])
-    native = {s: cand[s]["pos"][kept[s]][:, :2] * np.array([1.0, -1.0]) for s in sessions}  # map -> NED x, y
-    if spec.val_center is None:
-        spec.val_center = auto_val_center(native[sessions[0]], spec)
-        report.notes.append(f"validation centre chosen automatically at NED {spec.val_center} (see raw_utils)")
-
-    params = {
-        "conv": {k: v for k, v in conv.items() if k not in ("strict",)},
-        "image_size": out_hw,
-        "regions": spec.__dict__,
-    }
-    for s in sessions:
-        _convert_session(root, s, cand[s], kept[s], native[s], spec, calib, conv, params, workers, overwrite, report)
-
-    regions_meta = {
-        "frame": "NCLT local NED metres (x north, y east); map frame = (x, -y, -z)",
-        "test": {"center": list(spec.test_center), "radius": spec.test_radius, "buffer": spec.test_buffer},
-        "val": {"center": list(spec.val_center), "radius": spec.val_radius, "buffer": spec.val_buffer},
-    }
-    write_dataset_manifest(
-        root,
-        cfg.get("name", "nclt"),
-        sessions,
+    converter = Converter(
         source="NCLT",
-        regions=regions_meta,
-        map_frame="x north, y west, z up (NCLT local NED with y and z negated)",
-        conversion=report.to_json(),
-    )
-    report.write(root)
-    log.info("NCLT conversion finished at %s\n%s", root, report.summary())
-    print(f"NCLT conversion report ({root}):\n{report.summary()}")
-    if opts.get("preview"):  # options.preview=true: LiDAR-on-image overlays of one frame per session
-        from bevpr.data.calibration_check import check_dataset
-
-        check_dataset(root, root / "preview", frames=1)
-    return root
-
-
-def _convert_session(root, s, cand, kept, native_xy, spec, calib, conv, params, workers, overwrite, report):
-    regions = assign_regions(native_xy, spec)
-    frames = []
-    for fid, i in enumerate(kept):
-        job = {"scan": cand["scan"][i], "images": {c.name: cand["images"][int(c.name[3:])][i] for c in calib.cameras}}
-        frames.append(
-            {
-                "timestamp_us": int(cand["ts"][i]),
-                "position": cand["pos"][i],
-                "quaternion": cand["quat"][i],
-                "region": str(regions[fid]),
-                "job": job,
-            }
-        )
-    st = _STATE
-    convert_session(
-        root, s, calib, frames, _frame_job, params, report,
-        image_ext=conv.get("image_ext", ".jpg"), workers=workers, overwrite=overwrite, strict=bool(conv.get("strict")),
+        raw=raw,
+        calibration=calib,
+        candidates=lambda s, report: _candidates(raw, s, conv, cams, report),
+        frame_job=_frame_job,
+        params={"conv": {k: v for k, v in conv.items() if k != "strict"}, "image_size": out_hw},
         initializer=_init_worker,
-        initargs=(st["u2d_paths"], root / ".cache", st["crop"], st["out_hw"], st["max_range"]),
-    )  # fmt: skip
+        initargs=worker_args,
+        region_frame="NCLT local NED metres (x north, y east); map frame = (x, -y, -z)",
+        manifest={"map_frame": "x north, y west, z up (NCLT local NED with y and z negated)"},
+    )
+    return run_conversion(converter, root, cfg.get("name", "nclt"), cfg["sessions"], cfg["regions"], options)

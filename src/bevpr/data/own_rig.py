@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import csv
 import json
-import logging
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -39,33 +38,27 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
-from bevpr.data.format import (
-    REGIONS,
-    CameraCalibration,
-    PlaceDatasetError,
-    RigCalibration,
-    write_dataset_manifest,
-    write_image,
-    write_scan,
+from bevpr.data.conversion import (
+    Candidates,
+    ConversionOptions,
+    Converter,
+    as_dict,
+    read_raw_image,
+    run_conversion,
+    run_frame,
 )
+from bevpr.data.format import REGIONS, CameraCalibration, PlaceDatasetError, RigCalibration
 from bevpr.data.raw_utils import (
     CalibrationMismatchError,
     ConversionReport,
     RawDataError,
-    RegionSpec,
-    assign_regions,
-    auto_val_center,
-    convert_session,
     crop_and_resize,
     match_nearest,
     require_file,
-    subsample_by_distance,
 )
 from bevpr.geometry.transforms import is_orthonormal
 
-log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 POSE_COLUMNS = ("timestamp_us", "x", "y", "z", "qw", "qx", "qy", "qz")
 
@@ -189,37 +182,30 @@ def _init_worker(cams: list, out_hw, T_body_lidar) -> None:
     _STATE.update(cams={c.name: c for c in cams}, out_hw=out_hw, T_bl=np.asarray(T_body_lidar))
 
 
+def _load_frame(job: dict) -> tuple[dict, np.ndarray | None]:
+    """One frame's undistorted, resized images {camera: RGB} and scan (N, 4) in the body frame or None."""
+    images = {}
+    for name, src in job["images"].items():
+        cam = _STATE["cams"][name]
+        img = read_raw_image(src, cv2.IMREAD_COLOR)
+        if img.shape[:2] != (cam.height, cam.width):
+            raise CalibrationMismatchError(
+                f"{src}: image is {img.shape[1]}x{img.shape[0]} but rig.json says camera '{name}' is "
+                f"{cam.width}x{cam.height}"
+            )
+        img = undistort(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), cam)
+        images[name] = crop_and_resize(img, cam.K, None, _STATE["out_hw"] or (cam.height, cam.width))[0]
+    pts = None
+    if job.get("scan"):
+        p = read_own_scan(job["scan"])
+        T = _STATE["T_bl"]
+        pts = np.c_[p[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3], p[:, 3]].astype(np.float32)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+    return images, pts
+
+
 def _frame_job(job: dict) -> dict:
-    fid = job["frame_id"]
-    try:
-        images = {}
-        for name, src in job["images"].items():
-            cam = _STATE["cams"][name]
-            img = cv2.imread(src, cv2.IMREAD_COLOR)
-            if img is None:
-                raise RawDataError(f"{src}: cannot read or decode image")
-            if img.shape[:2] != (cam.height, cam.width):
-                raise CalibrationMismatchError(
-                    f"{src}: image is {img.shape[1]}x{img.shape[0]} but rig.json says camera '{name}' is "
-                    f"{cam.width}x{cam.height}"
-                )
-            img = undistort(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), cam)
-            images[name] = crop_and_resize(img, cam.K, None, _STATE["out_hw"] or (cam.height, cam.width))[0]
-        pts = None
-        if job.get("scan"):
-            p = read_own_scan(job["scan"])
-            T = _STATE["T_bl"]
-            pts = np.c_[p[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3], p[:, 3]].astype(np.float32)
-            pts = pts[np.all(np.isfinite(pts), axis=1)]
-    except CalibrationMismatchError:
-        raise
-    except RawDataError as e:
-        return {"frame_id": fid, "ok": False, "reason": "unreadable input", "detail": str(e)}
-    for name, img in images.items():
-        write_image(job["out_images"][name], img)
-    if job["out_scan"] is not None:
-        write_scan(job["out_scan"], pts)
-    return {"frame_id": fid, "ok": True}
+    return run_frame(job, _load_frame)
 
 
 def _list(d: Path, suffixes: Sequence[str]) -> tuple[np.ndarray, list[str]]:
@@ -256,112 +242,89 @@ def convert_own_rig(
         subsample_distance: metres; a frame closer than this to the last kept one is skipped.
     """
     raw = Path(raw_root)
-    out = Path(out_root)
     cams, T_bl = load_rig(raw / "rig.json")
     if sessions is None:
         sessions = sorted(p.parent.name for p in raw.glob("*/poses.csv"))
     if not sessions:
         raise RawDataError(f"{raw}: no session folder with a poses.csv")
     out_hw = None if image_size is None else [int(v) for v in image_size]
-    calib = RigCalibration(
-        tuple(
-            CameraCalibration(
-                c.name,
-                crop_and_resize(np.zeros((c.height, c.width, 1), np.uint8), c.K, None, out_hw or (c.height, c.width))[
-                    1
-                ],
-                (out_hw or (c.height, c.width))[1],
-                (out_hw or (c.height, c.width))[0],
-                c.T_body_cam,
-            )
-            for c in cams
-        ),
-        T_bl,
+    calib = RigCalibration(tuple(_converted_camera(c, out_hw) for c in cams), T_bl)
+    tolerances = (int(image_tolerance_us), int(lidar_tolerance_us))
+    converter = Converter(
+        source="own rig",
+        raw=raw,
+        calibration=calib,
+        candidates=lambda s, report: _candidates(raw / s, cams, tolerances, strict, report),
+        frame_job=_frame_job,
+        params={
+            "image_size": out_hw,
+            "subsample": subsample_distance,
+            "tol": list(tolerances),
+            "rig": (raw / "rig.json").read_text(),
+        },
+        initializer=_init_worker,
+        initargs=(cams, out_hw, T_bl),
     )
-    report = ConversionReport()
-    prepared = {}
-    for s in sessions:
-        sd = raw / s
-        ts, pos, quat, col_regions = read_poses(sd / "poses.csv")
-        keep = np.ones(len(ts), bool)
-        imgs = {}
-        for c in cams:
-            cts, names = _list(sd / c.name, IMAGE_SUFFIXES)
-            m = match_nearest(ts, cts, image_tolerance_us)
-            miss = keep & (m < 0)
-            if miss.any():
-                detail = f"{sd / c.name} (no image near {ts[np.flatnonzero(miss)[0]]})"
-                report.skip(s, f"missing {c.name} image within {image_tolerance_us} us", detail, int(miss.sum()))
-                if strict:
-                    raise RawDataError(f"{detail}: image is missing")
-            keep &= m >= 0
-            imgs[c.name] = [str(sd / c.name / names[j]) if j >= 0 else "" for j in m]
-        lts, lnames = _list(sd / "lidar", (".npy", ".bin"))
-        with_scan = len(lts) > 0
-        scans = [""] * len(ts)
-        if with_scan:
-            m = match_nearest(ts, lts, lidar_tolerance_us)
-            miss = keep & (m < 0)
-            if miss.any():
-                report.skip(s, f"missing LiDAR scan within {lidar_tolerance_us} us", "", int(miss.sum()))
-            keep &= m >= 0
-            scans = [str(sd / "lidar" / lnames[j]) if j >= 0 else "" for j in m]
-        idx = np.flatnonzero(keep)
-        idx = idx[subsample_by_distance(pos[idx, :2], subsample_distance)] if subsample_distance > 0 else idx
-        prepared[s] = (ts, pos, quat, col_regions, imgs, scans, idx, with_scan)
-    spec = RegionSpec.from_cfg(regions) if regions else None
-    if spec is not None and spec.val_center is None:
-        ts, pos, _, _, _, _, idx, _ = prepared[sessions[0]]
-        spec.val_center = auto_val_center(pos[idx, :2], spec)
-    params = {
-        "image_size": out_hw,
-        "regions": None if spec is None else spec.__dict__,
-        "subsample": subsample_distance,
-        "tol": [image_tolerance_us, lidar_tolerance_us],
-        "rig": (raw / "rig.json").read_text(),
-    }
-    for s in sessions:
-        ts, pos, quat, col_regions, imgs, scans, idx, with_scan = prepared[s]
-        if spec is not None:
-            reg = assign_regions(pos[idx, :2], spec)
-        elif col_regions is not None:
-            reg = [col_regions[i] for i in idx]
-        else:
-            reg = ["train"] * len(idx)
-            report.notes.append(f"{s}: no regions given, every frame is 'train'")
-        frames = [
-            {
-                "timestamp_us": int(ts[i]),
-                "position": pos[i],
-                "quaternion": quat[i],
-                "region": str(r),
-                "job": {"images": {c.name: imgs[c.name][i] for c in cams}, "scan": scans[i]},
-            }
-            for i, r in zip(idx, reg)
-        ]
-        if not frames:
-            raise RawDataError(f"{raw / s}: no convertible frame (see the skip report)")
-        convert_session(
-            out, s, calib, frames, _frame_job, params, report,
-            image_ext=image_ext, workers=workers, overwrite=overwrite, strict=strict,
-            initializer=_init_worker, initargs=(cams, out_hw, T_bl), with_scan=with_scan,
-        )  # fmt: skip
-    meta = {"source": "own rig", "conversion": report.to_json()}
-    if spec is not None:
-        meta["regions"] = {"test": {"center": list(spec.test_center), "radius": spec.test_radius},
-                           "val": {"center": list(spec.val_center), "radius": spec.val_radius}}  # fmt: skip
-    write_dataset_manifest(out, name, list(sessions), **meta)
-    report.write(out)
-    print(f"own-rig conversion report ({out}):\n{report.summary()}")
-    return out
+    options = ConversionOptions(
+        subsample_distance=float(subsample_distance),
+        image_ext=image_ext,
+        workers=int(workers),
+        overwrite=bool(overwrite),
+        strict=bool(strict),
+    )
+    return run_conversion(converter, out_root, name, sessions, regions or None, options)
+
+
+def _converted_camera(c: OwnCamera, out_hw) -> CameraCalibration:
+    """The calibration of camera ``c``'s converted images (undistorted to the same K, then resized)."""
+    hw = out_hw or (c.height, c.width)
+    K = crop_and_resize(np.zeros((c.height, c.width, 1), np.uint8), c.K, None, hw)[1]
+    return CameraCalibration(c.name, K, int(hw[1]), int(hw[0]), c.T_body_cam)
+
+
+def _candidates(sd: Path, cams: list[OwnCamera], tolerances, strict: bool, report: ConversionReport) -> Candidates:
+    """Poses with an image of every camera (and a scan, when the session has a lidar/ folder)."""
+    s = sd.name
+    image_tol, lidar_tol = tolerances
+    ts, pos, quat, col_regions = read_poses(sd / "poses.csv")
+    keep = np.ones(len(ts), bool)
+    imgs = {}
+    for c in cams:
+        cts, names = _list(sd / c.name, IMAGE_SUFFIXES)
+        m = match_nearest(ts, cts, image_tol)
+        miss = keep & (m < 0)
+        if miss.any():
+            detail = f"{sd / c.name} (no image near {ts[np.flatnonzero(miss)[0]]})"
+            report.skip(s, f"missing {c.name} image within {image_tol} us", detail, int(miss.sum()))
+            if strict:
+                raise RawDataError(f"{detail}: image is missing")
+        keep &= m >= 0
+        imgs[c.name] = [str(sd / c.name / names[j]) if j >= 0 else "" for j in m]
+    lts, lnames = _list(sd / "lidar", (".npy", ".bin"))
+    scans = [""] * len(ts)
+    if len(lts):
+        m = match_nearest(ts, lts, lidar_tol)
+        miss = keep & (m < 0)
+        if miss.any():
+            report.skip(s, f"missing LiDAR scan within {lidar_tol} us", "", int(miss.sum()))
+        keep &= m >= 0
+        scans = [str(sd / "lidar" / lnames[j]) if j >= 0 else "" for j in m]
+    idx = np.flatnonzero(keep)
+    return Candidates(
+        timestamp_us=ts[idx],
+        position=pos[idx],
+        quaternion=quat[idx],
+        job=lambda i: {"images": {c.name: imgs[c.name][idx[i]] for c in cams}, "scan": scans[idx[i]]},
+        regions=None if col_regions is None else [col_regions[i] for i in idx],
+        with_scan=len(lts) > 0,
+    )
 
 
 def prepare_own_rig(data_cfg, options=None, **_) -> Path:
     """``python -m bevpr.prepare data=<your config>``: :func:`convert_own_rig` from a data config with
     ``raw_root``, ``root``, ``sessions``, ``image_size`` and optionally ``regions`` and ``convert``
     (subsample_distance, image_tolerance_us, lidar_tolerance_us, image_ext, strict)."""
-    cfg = OmegaConf.to_container(data_cfg, resolve=True) if isinstance(data_cfg, DictConfig) else dict(data_cfg)
-    opts = OmegaConf.to_container(options, resolve=True) if isinstance(options, DictConfig) else dict(options or {})
+    cfg, opts = as_dict(data_cfg), as_dict(options)
     if not cfg.get("raw_root"):
         raise PlaceDatasetError("data.raw_root is not set (the folder with rig.json and the session folders)")
     conv = cfg.get("convert") or {}

@@ -35,42 +35,37 @@ Conventions (DESIGN.md; all decisions here):
 
 from __future__ import annotations
 
-import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
-from bevpr.data.format import (
-    CameraCalibration,
-    PlaceDatasetError,
-    RigCalibration,
-    write_dataset_manifest,
-    write_image,
-    write_scan,
+from bevpr.data.conversion import (
+    Candidates,
+    Converter,
+    as_dict,
+    options_from_config,
+    raw_root,
+    read_raw_image,
+    run_conversion,
+    run_frame,
 )
+from bevpr.data.format import CameraCalibration, RigCalibration
 from bevpr.data.raw_utils import (
     F_FLIP,
     CalibrationMismatchError,
     ConversionReport,
     RawDataError,
     RegionSpec,
-    assign_regions,
-    auto_val_center,
-    convert_session,
     crop_and_resize,
     interpolate_poses,
     match_nearest,
     require_file,
     se3_from_xyz_rpy_batch,
-    subsample_by_distance,
 )
 from bevpr.geometry.transforms import matrix_to_quat, quat_to_matrix, se3_from_xyz_rpy, se3_inverse
-
-log = logging.getLogger(__name__)
 
 BAYER_CODES = {  # cv2's Bayer names are shifted by one pixel from the pattern's top-left 2x2
     "rggb": cv2.COLOR_BayerBG2RGB,
@@ -265,51 +260,41 @@ def _init_worker(cams: dict, lut_paths: dict, out_hw) -> None:
     _STATE["out_hw"] = out_hw
 
 
+def _load_frame(job: dict) -> tuple[dict, np.ndarray]:
+    """One frame's converted images {camera: RGB} and merged scan (N, 4) in the body frame (worker side)."""
+    images = {}
+    for name, src in job["images"].items():
+        cam = _STATE["cams"][name]
+        raw_img = read_raw_image(src, cv2.IMREAD_UNCHANGED)
+        if raw_img.ndim != 2:
+            raise RawDataError(f"{src}: expected a single-channel Bayer PNG, got shape {raw_img.shape}")
+        W, H = (int(v) for v in cam["raw_size"])
+        if raw_img.shape != (H, W):
+            raise CalibrationMismatchError(
+                f"{src}: image is {raw_img.shape[1]}x{raw_img.shape[0]} (width x height) but camera '{name}' "
+                f"(model {cam['model']}, LUT {_STATE['lut_paths'][name]}) is {W}x{H}"
+            )
+        mu, mv = _STATE["luts"][name]
+        images[name] = process_image(raw_img, cam["bayer"], mu, mv, cam.get("crop"), _STATE["out_hw"])
+    parts = []
+    for src, T in zip(job["scans"], job["scan_T"]):
+        p = read_velodyne_bin(src)
+        xyz = p[:, :3].astype(np.float64) @ np.asarray(T)[:3, :3].T + np.asarray(T)[:3, 3]
+        parts.append(np.c_[xyz, p[:, 3]].astype(np.float32))
+    pts = np.concatenate(parts)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if job.get("max_range"):
+        pts = pts[np.linalg.norm(pts[:, :2], axis=1) <= float(job["max_range"])]
+    return images, pts
+
+
 def _frame_job(job: dict) -> dict:
-    fid = job["frame_id"]
-    try:
-        images = {}
-        for name, src in job["images"].items():
-            cam = _STATE["cams"][name]
-            raw_img = cv2.imread(src, cv2.IMREAD_UNCHANGED)
-            if raw_img is None:
-                raise RawDataError(f"{src}: cannot read or decode image")
-            if raw_img.ndim != 2:
-                raise RawDataError(f"{src}: expected a single-channel Bayer PNG, got shape {raw_img.shape}")
-            W, H = (int(v) for v in cam["raw_size"])
-            if raw_img.shape != (H, W):
-                raise CalibrationMismatchError(
-                    f"{src}: image is {raw_img.shape[1]}x{raw_img.shape[0]} (width x height) but camera '{name}' "
-                    f"(model {cam['model']}, LUT {_STATE['lut_paths'][name]}) is {W}x{H}"
-                )
-            mu, mv = _STATE["luts"][name]
-            images[name] = process_image(raw_img, cam["bayer"], mu, mv, cam.get("crop"), _STATE["out_hw"])
-        parts = []
-        for src, T in zip(job["scans"], job["scan_T"]):
-            p = read_velodyne_bin(src)
-            xyz = p[:, :3].astype(np.float64) @ np.asarray(T)[:3, :3].T + np.asarray(T)[:3, 3]
-            parts.append(np.c_[xyz, p[:, 3]].astype(np.float32))
-        pts = np.concatenate(parts)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
-        if job.get("max_range"):
-            pts = pts[np.linalg.norm(pts[:, :2], axis=1) <= float(job["max_range"])]
-    except CalibrationMismatchError:
-        raise
-    except RawDataError as e:
-        return {"frame_id": fid, "ok": False, "reason": "unreadable input", "detail": str(e)}
-    for name, img in images.items():
-        write_image(job["out_images"][name], img)
-    write_scan(job["out_scan"], pts)
-    return {"frame_id": fid, "ok": True}
+    return run_frame(job, _load_frame)
 
 
 # --------------------------------------------------------------------------------------------- conversion
-def _cfg_dict(cfg) -> dict:
-    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-
-
-def _session_frames(raw: Path, session: str, cfg: dict, report: ConversionReport, T_vehicle_ins, origin) -> dict:
-    conv = cfg["convert"]
+def _candidates(raw: Path, session: str, conv: dict, report: ConversionReport, T_vehicle_ins, origin, lidar_T):
+    """velodyne_left scans with an INS pose, a velodyne_right partner and every camera image."""
     tdir = raw / conv["paths"]["traversal"].format(session=session)
     if not tdir.is_dir():
         raise RawDataError(f"{tdir}: traversal folder for session {session} is missing")
@@ -374,16 +359,26 @@ def _session_frames(raw: Path, session: str, cfg: dict, report: ConversionReport
         keep &= exists
         img[name] = paths
     idx = np.flatnonzero(keep)
-    return {
-        "ts": lts[idx],
-        "pos": pos[idx],
-        "quat": quat[idx],
-        "rpos": rpos[idx],
-        "rquat": rquat[idx],
-        "left": lpath[idx],
-        "right": rpath[idx],
-        "images": {n: v[idx] for n, v in img.items()},
-    }
+    T_body_left, T_body_right = lidar_T
+
+    def job(i: int) -> dict:
+        k = idx[i]  # the right scan moved into the body frame at the left scan's time
+        T_bl_br = se3_inverse(_pose_matrix(pos[k], quat[k])) @ _pose_matrix(rpos[k], rquat[k])
+        return {
+            "images": {n: img[n][k] for n in conv["cameras"]},
+            "scans": [lpath[k], rpath[k]],
+            "scan_T": [T_body_left.tolist(), (T_bl_br @ T_body_right).tolist()],
+            "max_range": conv.get("scan_max_range"),
+        }
+
+    return Candidates(
+        timestamp_us=lts[idx],
+        position=pos[idx],
+        quaternion=quat[idx],
+        job=job,
+        # regions are in (northing, easting): map x = northing - N0, y = -(easting - E0)
+        native_xy=np.c_[pos[idx, 0] + origin[0], -pos[idx, 1] + origin[1]],
+    )
 
 
 def prepare_oxford(data_cfg, options=None, **_) -> Path:
@@ -393,99 +388,39 @@ def prepare_oxford(data_cfg, options=None, **_) -> Path:
     problems skipped, counted and reported (``data.convert.strict`` raises instead); calibration
     problems (missing model/LUT/extrinsics, image size vs camera model) raise.
     """
-    cfg = _cfg_dict(data_cfg)
-    opts = _cfg_dict(options or {})
+    cfg = as_dict(data_cfg)
     conv = cfg["convert"]
-    if opts.get("strict") is not None:
-        conv["strict"] = bool(opts["strict"])
-    if not cfg.get("raw_root"):
-        raise PlaceDatasetError("data.raw_root is not set: pass data.raw_root=/path/to/oxford (see docs/datasets.md)")
-    raw = Path(cfg["raw_root"]).expanduser()
-    if not raw.is_dir():
-        raise RawDataError(f"{raw}: data.raw_root does not exist")
-    root = Path(cfg["root"]).expanduser()
-    root.mkdir(parents=True, exist_ok=True)
+    options = options_from_config(conv, as_dict(options))
+    conv["strict"] = options.strict
+    raw = raw_root(cfg, "oxford")
     out_hw = [int(v) for v in cfg["image_size"]]
-    report = ConversionReport()
 
     ext_dir = raw / conv["paths"]["extrinsics"]
     T_vehicle_ins = read_extrinsic(ext_dir / "ins.txt")
-    T_vehicle_left = read_extrinsic(ext_dir / "velodyne_left.txt")
-    T_vehicle_right = read_extrinsic(ext_dir / "velodyne_right.txt")
+    T_body_left = F_FLIP @ read_extrinsic(ext_dir / "velodyne_left.txt")
+    T_body_right = F_FLIP @ read_extrinsic(ext_dir / "velodyne_right.txt")
     cams = conv["cameras"]
-    calib = RigCalibration(
-        tuple(camera_calibration(n, c, raw, conv, out_hw) for n, c in cams.items()), F_FLIP @ T_vehicle_left
-    )
+    calib = RigCalibration(tuple(camera_calibration(n, c, raw, conv, out_hw) for n, c in cams.items()), T_body_left)
     lut_paths = {n: str(raw / conv["paths"]["models"] / f"{c['model']}_distortion_lut.bin") for n, c in cams.items()}
     _init_worker(cams, lut_paths, out_hw)  # validates every LUT once
 
     spec = RegionSpec.from_cfg(cfg["regions"])
     origin = [float(v) for v in (cfg.get("map_origin") or spec.test_center)]
-    sessions = [str(s) for s in cfg["sessions"]]
-    fr = {s: _session_frames(raw, s, cfg, report, T_vehicle_ins, origin) for s in sessions}
-    kept = {}
-    for s in sessions:
-        k = subsample_by_distance(fr[s]["pos"][:, :2], float(conv["subsample_distance"]))
-        if conv.get("max_frames"):
-            k = k[: int(conv["max_frames"])]
-        if len(k) == 0:
-            raise RawDataError(f"{raw}: session {s} has no convertible frame")
-        kept[s] = k
-    # map (x, y) -> native (northing, easting)
-    native = {s: np.c_[fr[s]["pos"][kept[s], 0] + origin[0], -fr[s]["pos"][kept[s], 1] + origin[1]] for s in sessions}
-    if spec.val_center is None:
-        spec.val_center = auto_val_center(native[sessions[0]], spec)
-        report.notes.append(f"validation centre chosen automatically at (northing, easting) {spec.val_center}")
-    params = {"conv": {k: v for k, v in conv.items() if k != "strict"}, "image_size": out_hw, "regions": spec.__dict__}
-    L = F_FLIP @ T_vehicle_left
-    R = F_FLIP @ T_vehicle_right
-    for s in sessions:
-        f = fr[s]
-        regions = assign_regions(native[s], spec)
-        frames = []
-        for fid, i in enumerate(kept[s]):
-            T_bl_br = se3_inverse(_pose_matrix(f["pos"][i], f["quat"][i])) @ _pose_matrix(f["rpos"][i], f["rquat"][i])
-            job = {
-                "images": {n: f["images"][n][i] for n in cams},
-                "scans": [f["left"][i], f["right"][i]],
-                "scan_T": [L.tolist(), (T_bl_br @ R).tolist()],
-                "max_range": conv.get("scan_max_range"),
-            }
-            frames.append(
-                {
-                    "timestamp_us": int(f["ts"][i]),
-                    "position": f["pos"][i],
-                    "quaternion": f["quat"][i],
-                    "region": str(regions[fid]),
-                    "job": job,
-                }
-            )
-        convert_session(
-            root, s, calib, frames, _frame_job, params, report,
-            image_ext=conv.get("image_ext", ".jpg"), workers=int(opts.get("workers", 1) or 1),
-            overwrite=bool(opts.get("overwrite", False)), strict=bool(conv.get("strict")),
-            initializer=_init_worker, initargs=(cams, lut_paths, out_hw),
-        )  # fmt: skip
-    write_dataset_manifest(
-        root,
-        cfg.get("name", "oxford"),
-        sessions,
+    lidar_T = (T_body_left, T_body_right)
+    converter = Converter(
         source="Oxford Radar RobotCar",
-        regions={
-            "frame": "UTM (northing, easting) metres",
-            "test": {"center": list(spec.test_center), "radius": spec.test_radius, "buffer": spec.test_buffer},
-            "val": {"center": list(spec.val_center), "radius": spec.val_radius, "buffer": spec.val_buffer},
+        raw=raw,
+        calibration=calib,
+        candidates=lambda s, report: _candidates(raw, s, conv, report, T_vehicle_ins, origin, lidar_T),
+        frame_job=_frame_job,
+        params={"conv": {k: v for k, v in conv.items() if k != "strict"}, "image_size": out_hw},
+        initializer=_init_worker,
+        initargs=(cams, lut_paths, out_hw),
+        region_frame="UTM (northing, easting) metres",
+        manifest={
+            "map_frame": "x = northing - N0, y = -(easting - E0), z = up; origin (N0, E0) = map_origin_utm",
+            "map_origin_utm": origin,
+            "T_body_velodyne_right": T_body_right.tolist(),
         },
-        map_frame="x = northing - N0, y = -(easting - E0), z = up; origin (N0, E0) = map_origin_utm",
-        map_origin_utm=origin,
-        T_body_velodyne_right=R.tolist(),
-        conversion=report.to_json(),
     )
-    report.write(root)
-    log.info("Oxford conversion finished at %s\n%s", root, report.summary())
-    print(f"Oxford conversion report ({root}):\n{report.summary()}")
-    if opts.get("preview"):  # options.preview=true: LiDAR-on-image overlays of one frame per session
-        from bevpr.data.calibration_check import check_dataset
-
-        check_dataset(root, root / "preview", frames=1)
-    return root
+    return run_conversion(converter, cfg["root"], cfg.get("name", "oxford"), cfg["sessions"], spec, options)
