@@ -104,7 +104,7 @@ def build_datamodule(dm_cfg: Mapping, spec: InputSpec, **overrides):
                 f"datamodule.{key}={given} contradicts the model, which consumes {want[key]!r}; the model's "
                 f"encoder and fusion decide it: remove datamodule.{key}"
             )
-    return instantiate(cfg, **want, **overrides)
+    return instantiate(cfg, _recursive_=False, **want, **overrides)
 
 
 __all__ = ["InputSpec", "build_datamodule", "IMAGES", "PANORAMA"]
