@@ -72,7 +72,7 @@ def test_middle_fusion_refuses_inconsistent_sizes_and_missing_points():
     with pytest.raises(ValueError, match="lidar_channels=4"):
         MiddleFusion(lidar_enc(6), visual_channels=5, lidar_channels=4)
     fusion = MiddleFusion(lidar_enc(6), visual_channels=5)
-    with pytest.raises(KeyError, match="load_scans"):
+    with pytest.raises(KeyError, match="needs LiDAR points"):
         fusion(torch.randn(2, 5, R, S), {})
     with pytest.raises(ValueError, match="does not match the visual polar BEV"):
         fusion(torch.randn(2, 5, R, S + 1), {"points": cloud()})
@@ -180,7 +180,7 @@ def test_late_fusion_descriptor_and_branches():
         assert b.shape == (2, 16)
         torch.testing.assert_close(b.norm(dim=1), torch.ones(2))
     torch.testing.assert_close(out, torch.cat([branches["visual"], branches["lidar"]], 1) / math.sqrt(2))
-    with pytest.raises(KeyError, match="load_scans"):
+    with pytest.raises(KeyError, match="needs LiDAR points"):
         fusion(desc, {})
     with pytest.raises(ValueError, match=r"\(B, 32\)"):
         fusion(torch.randn(2, 31), {"points": cloud()})
