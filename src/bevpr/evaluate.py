@@ -23,6 +23,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.data.inputs import build_datamodule as datamodule_for_model
 
 log = logging.getLogger(__name__)
 
@@ -107,10 +108,7 @@ def user_added_keys() -> list[str]:
 
 def build_datamodule(module: L.LightningModule, merged: DictConfig) -> L.LightningDataModule:
     """The checkpoint's datamodule for its (merged) data config and its model's inputs."""
-    dm_cfg = OmegaConf.merge(merged.datamodule, {"data": merged.data})
-    dm_cfg.input = getattr(module.model.encoder, "input", "images")
-    dm_cfg.load_scans = bool(getattr(module.model, "needs_lidar", False))
-    return instantiate(dm_cfg, _recursive_=False)
+    return datamodule_for_model(OmegaConf.merge(merged.datamodule, {"data": merged.data}), module.model.input_spec)
 
 
 def evaluation_trainer(cfg: DictConfig) -> tuple[L.Trainer, list]:

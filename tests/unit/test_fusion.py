@@ -72,7 +72,7 @@ def test_middle_fusion_refuses_inconsistent_sizes_and_missing_points():
     with pytest.raises(ValueError, match="lidar_channels=4"):
         MiddleFusion(lidar_enc(6), visual_channels=5, lidar_channels=4)
     fusion = MiddleFusion(lidar_enc(6), visual_channels=5)
-    with pytest.raises(KeyError, match="load_scans"):
+    with pytest.raises(KeyError, match="needs LiDAR points"):
         fusion(torch.randn(2, 5, R, S), {})
     with pytest.raises(ValueError, match="does not match the visual polar BEV"):
         fusion(torch.randn(2, 5, R, S + 1), {"points": cloud()})
@@ -180,7 +180,7 @@ def test_late_fusion_descriptor_and_branches():
         assert b.shape == (2, 16)
         torch.testing.assert_close(b.norm(dim=1), torch.ones(2))
     torch.testing.assert_close(out, torch.cat([branches["visual"], branches["lidar"]], 1) / math.sqrt(2))
-    with pytest.raises(KeyError, match="load_scans"):
+    with pytest.raises(KeyError, match="needs LiDAR points"):
         fusion(desc, {})
     with pytest.raises(ValueError, match=r"\(B, 32\)"):
         fusion(torch.randn(2, 31), {"points": cloud()})
@@ -194,11 +194,15 @@ def test_late_fusion_descriptor_and_branches():
 
 
 @pytest.mark.parametrize("fusion,needs", [("none", False), ("lidar", True), ("late", True)])
-def test_fusion_configs_declare_needs_lidar(fusion, needs):
+def test_fusion_decides_whether_the_model_consumes_scans(fusion, needs):
     enc = "panorama" if fusion == "late" else "vanilla"
-    cfg = compose_cfg(f"encoder={enc}", f"fusion={fusion}", "debug=fast")
-    assert cfg.fusion.needs_lidar is needs
-    assert cfg.aggregator.in_channels == cfg.fusion.out_channels
+    small = ["encoder.out_channels=16"] if enc == "panorama" else ["encoder.grid_size=8", "model.num_rings=16"]
+    cfg = compose_cfg(f"encoder={enc}", f"fusion={fusion}", "debug=fast", *small)
+    spec = build_place_model(cfg).input_spec
+    assert spec.scans is needs and spec.kind == ("panorama" if enc == "panorama" else "images")
+    assert spec.polar_grid == (None if enc == "panorama" else (16, cfg.model.num_sectors))
+    fused = cfg.fusion.out_channels if fusion == "lidar" else cfg.encoder.out_channels
+    assert cfg.aggregator.in_channels == fused
     if fusion == "lidar":
         assert cfg.fusion.out_channels == cfg.encoder.out_channels + cfg.lidar.out_channels
         assert (cfg.lidar.num_rings, cfg.lidar.num_sectors) == (cfg.model.num_rings, cfg.model.num_sectors)

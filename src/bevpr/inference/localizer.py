@@ -86,8 +86,8 @@ class Localizer:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.cfg = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-        self.is_bev = bool(getattr(model, "is_bev", getattr(model.encoder, "input", "images") == "images"))
-        self.needs_lidar = bool(getattr(model, "needs_lidar", False))
+        self.input_spec = model.input_spec  # what the data must provide (bevpr.data.inputs.InputSpec)
+        self.is_bev, self.needs_lidar = self.input_spec.images, self.input_spec.scans
         self._fingerprint = fingerprint
         self.checkpoint_path: str | None = None
         self.map: LocalizationMap | None = None
@@ -120,15 +120,11 @@ class Localizer:
         from bevpr.data.datamodule import PlaceDataModule
 
         dm = self.cfg.get("datamodule") or {}
-        pano = None
-        if not self.is_bev:
-            pano = dm.get("panorama_size") or (self.cfg.get("encoder") or {}).get("panorama_size") or (128, 512)
         return PlaceDataModule(
             data=self.cfg.get("data") or {},
-            input="images" if self.is_bev else "panorama",
-            load_scans=self.needs_lidar,
+            **self.input_spec.datamodule_kwargs(),
             image_size=dm.get("image_size"),
-            panorama_size=pano,
+            panorama_size=dm.get("panorama_size"),
             panorama_elevation_deg=dm.get("panorama_elevation_deg"),
             root=str(dataset_root),
         )
