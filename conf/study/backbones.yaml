@@ -1,0 +1,17 @@
+# python -m bevpr.study backbones     (as budget allows; no pretrained weights offline: backbone.pretrained=false)
+title: "Backbones (deformable BEV-DFT, RGB)"
+paper: "backbone figure"
+question: How does the image backbone change R@1 of the deformable BEV-DFT model (trained from scratch here)?
+seeds: [0, 1, 2]
+common: []
+arms:
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+  deformable_resnet18: {train: [+experiment=table2_deformable_rgb, backbone=resnet18], minutes: 30}
+  deformable_resnet34: {train: [+experiment=table2_deformable_rgb, backbone=resnet34], minutes: 50}
+  deformable_effb0: {train: [+experiment=table2_deformable_rgb, backbone=efficientnet_b0], minutes: 45}
+table: [test:query]
+comparisons:
+  - {a: deformable_resnet18, b: deformable_rgb}
+  - {a: deformable_resnet34, b: deformable_rgb}
+  - {a: deformable_effb0, b: deformable_rgb}
+plot: bars

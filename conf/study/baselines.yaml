@@ -1,0 +1,23 @@
+# python -m bevpr.study baselines
+title: "Baselines the paper compares with: NetVLAD (panorama, BEV) and Scan Context (LiDAR, training-free)"
+paper: tab:vpr_result
+question: >
+  Where do a NetVLAD aggregator (on the panorama feature map and on the polar BEV) and the training-free Scan
+  Context (LiDAR) stand against the BEV-DFT models on the same queries?
+seeds: [0, 1, 2]
+common: []
+arms:
+  netvlad_pano: {train: [encoder=panorama, aggregator=netvlad], minutes: 6}
+  netvlad_bev: {train: [encoder=deformable, aggregator=netvlad], minutes: 7}
+  pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16}
+  scan_context: {kind: scan_context, minutes: 3}
+table: [test:query]
+comparisons:
+  - {a: netvlad_pano, b: pano_gem_rgb}
+  - {a: deformable_rgb, b: netvlad_pano}
+  - {a: deformable_rgb, b: netvlad_bev}
+  - {a: deformable_fusion, b: scan_context}
+  - {a: deformable_rgb, b: scan_context}
+plot: bars

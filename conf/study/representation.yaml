@@ -1,0 +1,24 @@
+# python -m bevpr.study representation
+title: "Representation: panorama-GeM, BEV-GeM, BEV-DFT, RGB and fusion (late fusion for the panorama)"
+paper: tab:representation
+question: >
+  Is the BEV better than the panorama, and the DFT better than GeM on the BEV? The paper (NCLT R@1): panorama-GeM
+  58.7, BEV-GeM 63.6, BEV-DFT 81.3; fusion 77.8 / 81.5 / 91.6.
+seeds: [0, 1, 2]
+common: []
+arms:
+  pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
+  bev_gem_rgb: {train: [+experiment=table1_bev_rgb_gem], minutes: 6.5}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}       # BEV-DFT
+  pano_gem_fusion: {train: [+experiment=table1_panorama_fusion], minutes: 8}
+  bev_gem_fusion: {train: [+experiment=table1_bev_fusion_gem], minutes: 16}
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16}  # BEV-DFT fusion
+table: [test:query]
+comparisons:
+  - {a: bev_gem_rgb, b: pano_gem_rgb}
+  - {a: deformable_rgb, b: bev_gem_rgb}
+  - {a: deformable_rgb, b: pano_gem_rgb}
+  - {a: bev_gem_fusion, b: pano_gem_fusion}
+  - {a: deformable_fusion, b: bev_gem_fusion}
+  - {a: deformable_fusion, b: pano_gem_fusion}
+plot: bars

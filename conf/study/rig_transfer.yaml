@@ -1,0 +1,36 @@
+# python -m bevpr.study rig_transfer
+# Train on each rig preset (bevpr.data.synthetic.rigs), evaluate every checkpoint on every preset in a held-out
+# town (data.seed=7). *_rgb arms are the default-rig trainings (shared with the other studies).
+title: "Rig transfer: train rig x test rig, held-out town (data.seed=7), per encoder"
+paper: "- (no paper has it)"
+question: >
+  Does a BEV model trained on one camera rig keep its recall on another rig? Each test rig's column compares the
+  model trained on that rig with the models trained on the others, on the same queries.
+seeds: [0, 1, 2]
+common: []
+arms:
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
+  vanilla_nclt_like: {train: [+experiment=table2_vanilla_rgb, data.rig=nclt_like], minutes: 18}
+  vanilla_oxford_like: {train: [+experiment=table2_vanilla_rgb, data.rig=oxford_like], minutes: 15}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+  deformable_nclt_like: {train: [+experiment=table2_deformable_rgb, data.rig=nclt_like], minutes: 8}
+  deformable_oxford_like: {train: [+experiment=table2_deformable_rgb, data.rig=oxford_like], minutes: 6.5}
+evaluations:
+  town7_default: {overrides: [data.seed=7, data.rig=default], minutes: 3}
+  town7_nclt_like: {overrides: [data.seed=7, data.rig=nclt_like], minutes: 3}
+  town7_oxford_like: {overrides: [data.seed=7, data.rig=oxford_like], minutes: 3}
+table: [town7_default:query, town7_nclt_like:query, town7_oxford_like:query]
+comparisons:
+  - {a: vanilla_rgb, b: vanilla_nclt_like, on: town7_default:query}
+  - {a: vanilla_rgb, b: vanilla_oxford_like, on: town7_default:query}
+  - {a: vanilla_nclt_like, b: vanilla_rgb, on: town7_nclt_like:query}
+  - {a: vanilla_nclt_like, b: vanilla_oxford_like, on: town7_nclt_like:query}
+  - {a: vanilla_oxford_like, b: vanilla_rgb, on: town7_oxford_like:query}
+  - {a: vanilla_oxford_like, b: vanilla_nclt_like, on: town7_oxford_like:query}
+  - {a: deformable_rgb, b: deformable_nclt_like, on: town7_default:query}
+  - {a: deformable_rgb, b: deformable_oxford_like, on: town7_default:query}
+  - {a: deformable_nclt_like, b: deformable_rgb, on: town7_nclt_like:query}
+  - {a: deformable_nclt_like, b: deformable_oxford_like, on: town7_nclt_like:query}
+  - {a: deformable_oxford_like, b: deformable_rgb, on: town7_oxford_like:query}
+  - {a: deformable_oxford_like, b: deformable_nclt_like, on: town7_oxford_like:query}
+plot: matrix

@@ -1,0 +1,38 @@
+# python -m bevpr.study robustness_deploy
+# Trained on the clean world (the same trainings as vanilla_vs_deformable's RGB arms), evaluated without
+# retraining on miscalibrated / unsynchronized query rigs: each level defined here completely (base: query,
+# every fault key set), with 3 independent draws (faults.seed = draw; one draw = one rig, drawn per camera).
+title: "Robustness at deploy time: R@1 vs calibration and synchronization error of the query rig"
+paper: "Sec. V-C (deformable attention vs inaccurate calibration and synchronization)"
+question: >
+  The paper claims "deformable attention provides a solution to the problem of inaccurate synchronization and
+  calibration". Trained clean, does deformable lose less R@1 than vanilla when the query rig's cameras are
+  rotated (sigma 1, 2, 4 deg), shifted (0.1, 0.25, 0.5 m) or out of sync (20, 50, 100 ms per camera)?
+seeds: [0, 1, 2]
+common: []
+arms:
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+fault_draws:
+  draws: [0, 1, 2]
+  minutes: 4            # estimate: rendering 9 fault sessions of the test region (first use) + inference
+  zero: test:query      # level 0 of every family: the clean query session of the training's own test
+  units: {rotation: "sigma, deg", translation: "sigma, m", time_offset: "sigma, ms"}
+  sessions:
+    rot1deg: {family: rotation, level: 1, faults: {rot_sigma_deg: 1.0}}
+    rot2deg: {family: rotation, level: 2, faults: {rot_sigma_deg: 2.0}}
+    rot4deg: {family: rotation, level: 4, faults: {rot_sigma_deg: 4.0}}
+    trans10cm: {family: translation, level: 0.1, faults: {trans_sigma_m: 0.1}}
+    trans25cm: {family: translation, level: 0.25, faults: {trans_sigma_m: 0.25}}
+    trans50cm: {family: translation, level: 0.5, faults: {trans_sigma_m: 0.5}}
+    sync20ms: {family: time_offset, level: 20, faults: {time_jitter_s: 0.02}}
+    sync50ms: {family: time_offset, level: 50, faults: {time_jitter_s: 0.05}}
+    sync100ms: {family: time_offset, level: 100, faults: {time_jitter_s: 0.1}}
+table: [test:query, "fault_d*:rot1deg", "fault_d*:rot2deg", "fault_d*:rot4deg", "fault_d*:trans10cm",
+        "fault_d*:trans25cm", "fault_d*:trans50cm", "fault_d*:sync20ms", "fault_d*:sync50ms", "fault_d*:sync100ms"]
+comparisons:
+  - {a: deformable_rgb, b: vanilla_rgb, on: test:query}
+  - {a: deformable_rgb, b: vanilla_rgb, on: ["fault_d*:rot1deg", "fault_d*:rot2deg", "fault_d*:rot4deg",
+                                            "fault_d*:trans10cm", "fault_d*:trans25cm", "fault_d*:trans50cm",
+                                            "fault_d*:sync20ms", "fault_d*:sync50ms", "fault_d*:sync100ms"]}
+plot: faults

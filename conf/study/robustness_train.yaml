@@ -1,0 +1,36 @@
+# python -m bevpr.study robustness_train
+# The paper's setting (Oxford's imperfect calibration): the faults are in a TRAINING session (query, whose
+# train region is trained on) and in the test queries. faults.seed stays 0 in training and in the evaluated
+# sessions, so the faulty test rig is the rig seen in training (one rig, as a real car has).
+title: "Robustness at training time: faults in a training session (rotation 0 / 2 deg, time offset 0 / 50 ms)"
+paper: "Sec. V-C (Oxford: trained on imperfect calibration)"
+question: >
+  With the miscalibration (or desynchronization) present in training, does deformable beat vanilla on the faulty
+  rig, and does training on the faulty rig recover what a clean-trained model loses on it?
+seeds: [0, 1, 2]
+common: []
+arms:
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+  vanilla_rot2: {train: [+experiment=table2_vanilla_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 15}
+  deformable_rot2: {train: [+experiment=table2_deformable_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 6.5}
+  vanilla_sync50: {train: [+experiment=table2_vanilla_rgb, +data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 15}
+  deformable_sync50: {train: [+experiment=table2_deformable_rgb, +data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 6.5}
+fault_draws:            # the evaluated query rigs, fully defined (whatever the training's query faults were)
+  draws: [0]
+  minutes: 2
+  sessions:
+    clean: {family: none, level: 0, faults: {}}
+    rot2deg: {family: rotation, level: 2, faults: {rot_sigma_deg: 2.0}}
+    sync50ms: {family: time_offset, level: 50, faults: {time_jitter_s: 0.05}}
+table: [fault_d0:clean, fault_d0:rot2deg, fault_d0:sync50ms]
+comparisons:
+  - {a: deformable_rot2, b: vanilla_rot2, on: fault_d0:rot2deg}
+  - {a: deformable_sync50, b: vanilla_sync50, on: fault_d0:sync50ms}
+  - {a: vanilla_rot2, b: vanilla_rgb, on: fault_d0:rot2deg}
+  - {a: deformable_rot2, b: deformable_rgb, on: fault_d0:rot2deg}
+  - {a: vanilla_sync50, b: vanilla_rgb, on: fault_d0:sync50ms}
+  - {a: deformable_sync50, b: deformable_rgb, on: fault_d0:sync50ms}
+  - {a: deformable_rot2, b: deformable_rgb, on: fault_d0:clean}
+  - {a: vanilla_rot2, b: vanilla_rgb, on: fault_d0:clean}
+plot: bars

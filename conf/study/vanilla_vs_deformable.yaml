@@ -1,0 +1,21 @@
+# python -m bevpr.study vanilla_vs_deformable     (docs/studies.md; run folders under outputs/studies)
+title: "Vanilla vs deformable BEV encoder, RGB and vision-LiDAR fusion (benchmark world, test region)"
+paper: tab:vpr_result
+question: >
+  Does the deformable encoder (paper Sec. III-B) beat the voxel-projection (vanilla) encoder on the same
+  queries, with and without LiDAR fusion? The paper reports RGB 81.3 vs 74.5 (deformable better) and fusion
+  91.6 vs 92.8 (vanilla better) R@1 on NCLT.
+seeds: [0, 1, 2]
+common: []          # the default recipe (conf/train.yaml: tiny backbone, 3 epochs, CPU)
+arms:               # minutes: per run on 2 shared CPU cores (issue 11, old world; estimates for this world)
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+  vanilla_fusion: {train: [+experiment=table2_vanilla_fusion], minutes: 19}
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16}
+table: [test:query]
+comparisons:
+  - {a: deformable_rgb, b: vanilla_rgb}
+  - {a: deformable_fusion, b: vanilla_fusion}
+  - {a: deformable_fusion, b: deformable_rgb}
+  - {a: vanilla_fusion, b: vanilla_rgb}
+plot: bars

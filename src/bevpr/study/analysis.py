@@ -1,0 +1,221 @@
+"""A study's numbers from its run folders: recall rows, paired tests, Holm, and the verdicts' wording.
+
+Every recall is a count over the evaluated queries of one session (``test_queries.csv``), stacked over
+the seeds (and, for pooled evaluations such as ``fault_d*``, over the fault draws: one row per
+(seed, draw)). A comparison of A and B on the same queries gives:
+
+- the exact McNemar test per pair of rows with the same (seed, evaluation) (a training-free side with
+  one run is paired with every row of the other);
+- the paired place-level bootstrap of the difference of the row-mean recalls, A - B
+  (:func:`bevpr.evaluation.statistics.paired_bootstrap`: places resampled, the same for both sides;
+  rows resampled per side);
+- the bootstrap p-value Holm-adjusted over all comparisons of the study's table.
+
+The verdict is worded from the test alone: "A beats B" iff the Holm-adjusted p <= alpha and the
+difference is > 0 ("B beats A" iff < 0); otherwise "no significant difference".
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bevpr.evaluation.statistics import (
+    block_bootstrap_interval,
+    holm,
+    mcnemar_exact,
+    paired_bootstrap,
+    place_blocks,
+    wilson_interval,
+)
+from bevpr.reporting.run_files import BLOCK_M, read_query_table
+from bevpr.reporting.runs import QuerySetMismatch
+from bevpr.study.runner import run_status
+from bevpr.study.spec import RunItem, Side, Study
+
+ALPHA = 0.05
+
+
+@dataclass
+class SideHits:
+    """(S, M) hits of one side, one row per (seed, evaluation), on the queries ``ids`` at ``xy``."""
+
+    keys: list[tuple[int | None, str]]
+    hits: np.ndarray
+    ids: np.ndarray
+    xy: np.ndarray
+    runs: list[Path]
+
+
+def run_index(items: list[RunItem]) -> dict[tuple[str, int | None, str], RunItem]:
+    return {(it.arm, it.seed, it.evaluation): it for it in items}
+
+
+def side_hits(
+    study: Study, index: dict, arm: str, on: str, session: str, n: int = 1, ref_ids: np.ndarray | None = None
+) -> SideHits | None:
+    """The side's hits aligned to ``ref_ids`` (default: its first run's query order); None when none of
+    its runs is done. Raises :class:`QuerySetMismatch` when a run's evaluated queries differ."""
+    keys, rows, runs = [], [], []
+    ref, xy = ref_ids, None
+    for ev in study.eval_names(on):
+        for (a, seed, e), it in index.items():
+            if a != arm or e != ev or run_status(it) != "done":
+                continue
+            table = read_query_table(it.run_dir / "test_queries.csv")
+            qid, h = table.hits(session, n)
+            s = table.sessions[session]
+            ref = qid if ref is None else ref
+            order = {q: i for i, q in enumerate(ref)}
+            if len(qid) != len(ref) or set(qid.tolist()) != set(order):
+                raise QuerySetMismatch(
+                    f"{it.run_dir}: session '{session}' was evaluated on {len(qid)} queries, the other runs on "
+                    f"{len(ref)} (not the same queries: the same world, sessions, region and radius are needed)"
+                )
+            idx = np.array([order[q] for q in qid], dtype=np.int64)
+            row = np.zeros(len(ref), bool)
+            row[idx] = h
+            if xy is None:
+                xy = np.zeros((len(ref), 2))
+                xy[idx] = s["xy"][s["has_positive"]]
+            keys.append((seed, ev))
+            rows.append(row)
+            runs.append(it.run_dir)
+    if not rows:
+        return None
+    return SideHits(keys, np.stack(rows), np.asarray(ref), xy, runs)
+
+
+def recall_metric(sh: SideHits, n_boot: int = 2000) -> dict:
+    """Results-schema recall: row mean, std over rows, k (per-row mean), n, block (and one-row Wilson)."""
+    k_rows = sh.hits.sum(1)
+    n = int(sh.hits.shape[1])
+    multi = len(k_rows) > 1
+    k = float(k_rows.mean())
+    return {
+        "value": k / n if n else float("nan"),
+        "std": float((sh.hits.mean(1)).std(ddof=1)) if multi else None,
+        "k": k if multi else int(k),
+        "k_per_run": [int(v) for v in k_rows],
+        "runs": [f"seed {s}, {e}" for s, e in sh.keys],
+        "n": n,
+        "n_seeds": len(k_rows),
+        "wilson": None if multi else list(wilson_interval(int(k), n)),
+        "block": list(block_bootstrap_interval(sh.hits, place_blocks(sh.xy, BLOCK_M), n_boot=n_boot)),
+    }
+
+
+def _pairs(a: SideHits, b: SideHits) -> list[tuple[int, int]]:
+    if len(a.keys) == 1 and a.keys[0][0] is None:
+        return [(0, j) for j in range(len(b.keys))]
+    if len(b.keys) == 1 and b.keys[0][0] is None:
+        return [(i, 0) for i in range(len(a.keys))]
+    ib = {k: j for j, k in enumerate(b.keys)}
+    return [(i, ib[k]) for i, k in enumerate(a.keys) if k in ib]
+
+
+def compare_sides(study: Study, index: dict, a: Side, b: Side, n: int = 1, n_boot: int = 10000) -> dict | None:
+    """McNemar per paired row and the paired bootstrap of A - B; None when a side has no finished run."""
+    ha = side_hits(study, index, a.arm, a.on, a.session, n)
+    if ha is None:
+        return None
+    hb = side_hits(study, index, b.arm, b.on, b.session, n, ref_ids=ha.ids)
+    if hb is None:
+        return None
+    pairs = []
+    for i, j in _pairs(ha, hb):
+        m = mcnemar_exact(ha.hits[i], hb.hits[j])
+        pairs.append(
+            {"a_run": f"seed {ha.keys[i][0]}, {ha.keys[i][1]}", "b_run": f"seed {hb.keys[j][0]}, {hb.keys[j][1]}", **m}
+        )
+    bs = paired_bootstrap(ha.hits, hb.hits, place_blocks(ha.xy, BLOCK_M), n_boot=n_boot)
+    return {
+        "a": a.text,
+        "b": b.text,
+        "metric": f"R@{n}",
+        "n_queries": int(ha.hits.shape[1]),
+        "a_recall": float(ha.hits.mean()),
+        "b_recall": float(hb.hits.mean()),
+        "a_runs": len(ha.keys),
+        "b_runs": len(hb.keys),
+        "mcnemar": pairs,
+        "bootstrap": bs,
+    }
+
+
+def verdict(a: str, b: str, diff: float, p_holm: float, alpha: float = ALPHA) -> str:
+    """The only wording a table uses for a comparison (from the Holm-adjusted paired test)."""
+    if p_holm <= alpha and diff > 0:
+        return f"{a} beats {b}"
+    if p_holm <= alpha and diff < 0:
+        return f"{b} beats {a}"
+    return f"no significant difference between {a} and {b}"
+
+
+def comparisons(study: Study, index: dict, n: int = 1, n_boot: int = 10000, alpha: float = ALPHA) -> list[dict]:
+    """Every comparison of the study with its Holm-adjusted p (over the finished comparisons) and verdict."""
+    out = []
+    for c in study.comparisons:
+        r = compare_sides(study, index, c.a, c.b, n, n_boot)
+        out.append(r if r is not None else {"a": c.a.text, "b": c.b.text, "missing": True})
+    done = [r for r in out if not r.get("missing")]
+    if done:
+        for r, p in zip(done, holm([r["bootstrap"]["p"] for r in done])):
+            r["p_holm"] = float(p)
+            sig = sum(m["p"] <= alpha for m in r["mcnemar"])
+            r["mcnemar_significant"] = f"{sig}/{len(r['mcnemar'])}"
+            r["verdict"] = verdict(r["a"], r["b"], r["bootstrap"]["diff"], r["p_holm"], alpha)
+    return out
+
+
+def read_columns(path: Path, session: str) -> dict[str, np.ndarray]:
+    """Per-query columns of a session needed beyond :class:`QueryTable`: top-k planar distances (M, k)
+    metres, nearest positive distance, yaw error (degrees, nan where absent), top-1 correct, has_positive."""
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["session"] == session]
+    if not rows:
+        raise KeyError(f"{path}: no queries of session '{session}'")
+    dist = [[float(v) for v in r["top_k_dist_m"].split(";")] for r in rows]
+    k = min(len(d) for d in dist)
+    return {
+        "top_k_dist_m": np.array([d[:k] for d in dist], dtype=np.float64),
+        "nearest_positive_m": np.array([float(r["nearest_positive_m"]) for r in rows]),
+        "yaw_err_deg": np.array([float(r["yaw_err_deg"]) if r["yaw_err_deg"] else np.nan for r in rows]),
+        "top1_correct": np.array([r["top1_correct"] == "1" for r in rows]),
+        "has_positive": np.array([r["has_positive"] == "1" for r in rows]),
+    }
+
+
+def recall_vs_radius(cols: dict, radii, n: int = 5) -> list[dict]:
+    """R@n at each revisit radius r from one run's per-query table: a query is evaluated iff its nearest
+    database frame is within r, and localized iff one of its top n retrieved frames is within r."""
+    d = cols["top_k_dist_m"]
+    if d.shape[1] < n:
+        raise ValueError(f"recall_vs_radius: the table keeps the top {d.shape[1]} frames, R@{n} needs {n}")
+    best = d[:, :n].min(1)
+    out = []
+    for r in radii:
+        ev = cols["nearest_positive_m"] <= r
+        k = int((best[ev] <= r).sum())
+        out.append({"radius_m": float(r), "k": k, "n": int(ev.sum())})
+    return out
+
+
+def yaw_stats(cols: dict, threshold_deg: float = 5.0) -> dict:
+    """Yaw error quartiles (degrees) over the queries whose top-1 is correct, and the share of the
+    evaluated queries localized (top-1) with a yaw error under ``threshold_deg`` (k/n)."""
+    ok = cols["has_positive"] & cols["top1_correct"] & np.isfinite(cols["yaw_err_deg"])
+    e = cols["yaw_err_deg"][ok]
+    q = np.percentile(e, [25, 50, 75]).tolist() if len(e) else [float("nan")] * 3
+    return {
+        "p25": q[0],
+        "p50": q[1],
+        "p75": q[2],
+        "k_under": int((e < threshold_deg).sum()),
+        "n": int(cols["has_positive"].sum()),
+        "n_top1_correct": int(ok.sum()),
+        "threshold_deg": threshold_deg,
+    }

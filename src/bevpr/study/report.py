@@ -1,0 +1,232 @@
+"""A study's results files: ``experiments/results/NAME.json`` (bevpr results schema plus the study's
+comparisons, runs and provenance), ``NAME.md`` (tables, verdicts) and ``NAME.png`` (plots)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from bevpr.reporting.results import format_recall, results_doc, write_results
+from bevpr.reporting.run_files import atomic_write_text
+from bevpr.study.analysis import (
+    ALPHA,
+    comparisons,
+    read_columns,
+    recall_metric,
+    recall_vs_radius,
+    run_index,
+    side_hits,
+    yaw_stats,
+)
+from bevpr.study.runner import read_record, run_status
+from bevpr.study.spec import RunItem, Study
+
+log = logging.getLogger(__name__)
+
+
+def machine() -> dict:
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return {
+        "host": platform.node(),
+        "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "gpu": gpu,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def _precisions(items: list[RunItem]) -> list[str]:
+    out = set()
+    for it in items:
+        cfg = it.run_dir / "config.yaml"
+        if it.kind == "train" and cfg.is_file():
+            c = yaml.safe_load(cfg.read_text()) or {}
+            out.add(str((c.get("trainer") or {}).get("precision", "?")))
+    return sorted(out)
+
+
+def table_rows(study: Study, index: dict) -> tuple[list[dict], list[str]]:
+    """Results rows (one per arm x table entry) and the entries with no finished run."""
+    rows, missing = [], []
+    for ev, sess in study.table:
+        for arm in study.arms:
+            r1 = side_hits(study, index, arm, ev, sess, 1)
+            if r1 is None:
+                missing.append(f"{arm} {ev}:{sess}")
+                continue
+            r5 = side_hits(study, index, arm, ev, sess, 5, ref_ids=r1.ids)
+            seeds = sorted({s for s, _ in r1.keys if s is not None})
+            rows.append(
+                {
+                    "label": arm,
+                    "session": sess,
+                    "seeds": seeds,
+                    "extra": {"evaluation": ev},
+                    "metrics": {"R@1": recall_metric(r1), "R@5": recall_metric(r5)},
+                }
+            )
+    return rows, missing
+
+
+def extras(study: Study, index: dict) -> dict:
+    """Yaw quartiles and R@5 vs revisit radius per arm (main session of the training's own test)."""
+    out = {"yaw": {}, "radius": {}}
+    for arm in study.arms:
+        runs = [it for (a, _, e), it in index.items() if a == arm and e == "test" and run_status(it) == "done"]
+        yaws, curves = [], []
+        for it in runs:
+            cols = read_columns(it.run_dir / "test_queries.csv", "query")
+            if np.isfinite(cols["yaw_err_deg"]).any():
+                yaws.append({"seed": it.seed, **yaw_stats(cols)})
+            if study.plot == "radius":
+                curves.append({"seed": it.seed, "curve": recall_vs_radius(cols, study.radii, 5)})
+        if yaws:
+            out["yaw"][arm] = yaws
+        if curves:
+            out["radius"][arm] = curves
+    return out
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.1f}"
+
+
+def comparisons_markdown(comps: list[dict]) -> str:
+    head = (
+        "| A | B | queries | A R@1 | B R@1 | A - B [95% paired bootstrap] | p | p Holm | McNemar p <= 0.05 "
+        "| McNemar per run (A only / B only, p) | verdict (Holm, 5%) |"
+    )
+    lines = [head, "|" + "---|" * 11]
+    for c in comps:
+        if c.get("missing"):
+            lines.append(f"| {c['a']} | {c['b']} | - | - | - | - | - | - | - | - | not run yet |")
+            continue
+        bs = c["bootstrap"]
+        mc = "; ".join(f"{m['a_only']}/{m['b_only']}, {m['p']:.2g}" for m in c["mcnemar"])
+        lines.append(
+            f"| {c['a']} | {c['b']} | {c['n_queries']} | {_pct(c['a_recall'])} | {_pct(c['b_recall'])} | "
+            f"{100 * bs['diff']:+.1f} [{100 * bs['low']:+.1f}, {100 * bs['high']:+.1f}] | {bs['p']:.3g} | "
+            f"{c['p_holm']:.3g} | {c['mcnemar_significant']} | {mc} | **{c['verdict']}** |"
+        )
+    return "\n".join(lines)
+
+
+def recall_markdown(rows: list[dict]) -> str:
+    lines = ["| arm | evaluation | session | R@1 | R@5 | R@1 per run (k of n) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        m1 = r["metrics"]["R@1"]
+        per = ", ".join(str(k) for k in m1["k_per_run"])
+        lines.append(
+            f"| {r['label']} | {r['extra']['evaluation']} | {r['session']} | {format_recall(m1)} | "
+            f"{format_recall(r['metrics']['R@5'])} | {per} of {m1['n']} |"
+        )
+    return "\n".join(lines)
+
+
+def yaw_markdown(yaw: dict) -> str:
+    lines = [
+        "| arm | seed | yaw error p25 / p50 / p75 (deg, top-1 correct) | localized with yaw error < 5 deg (k/n) |",
+        "|---|---|---|---|",
+    ]
+    for arm, per in yaw.items():
+        for y in per:
+            lines.append(
+                f"| {arm} | {y['seed']} | {y['p25']:.2f} / {y['p50']:.2f} / {y['p75']:.2f} | "
+                f"{_pct(y['k_under'] / max(1, y['n']))} ({y['k_under']}/{y['n']}) |"
+            )
+    return "\n".join(lines)
+
+
+def write_report(study: Study, items: list[RunItem], out_dir: Path, command: str) -> dict:
+    """Write ``NAME.json``, ``NAME.md`` and ``NAME.png`` under ``out_dir`` from the finished runs."""
+    index = run_index(items)
+    rows, missing = table_rows(study, index)
+    comps = comparisons(study, index)
+    ext = extras(study, index)
+    runs = []
+    wall = 0.0
+    for it in items:
+        rec = read_record(it) or {}
+        wall += float(rec.get("wall_s") or 0.0)
+        runs.append(
+            {
+                "label": it.label,
+                "kind": it.kind,
+                "dir": str(it.run_dir),
+                "status": run_status(it),
+                "wall_s": rec.get("wall_s"),
+            }
+        )
+    n_done = sum(r["status"] == "done" for r in runs)
+    note = (
+        f"{study.question} Trained with {' '.join(study.common) or 'the default recipe'} (per arm below); "
+        f"{n_done}/{len(runs)} runs done."
+    )
+    doc = results_doc(study.title, rows, note=note, command=command)
+    doc.update(
+        {
+            "study": study.name,
+            "paper": study.paper,
+            "seeds": list(study.seeds),
+            "arms": {a.name: {"kind": a.kind, "train": list(a.overrides)} for a in study.arms.values()},
+            "evaluations": {e.name: list(e.overrides) for e in study.evaluations.values()},
+            "precision": _precisions(items),
+            "machine": machine(),
+            "wall_time_s": wall,
+            "runs": runs,
+            "comparisons": comps,
+            "alpha": ALPHA,
+            "missing": missing,
+            **ext,
+        }
+    )
+    out_dir = Path(out_dir)
+    write_results(out_dir / f"{study.name}.json", doc)
+    md = [
+        f"# {study.title}",
+        "",
+        f"Paper: `{study.paper}`. {study.question}",
+        "",
+        f"Runs done: {n_done}/{len(runs)}; seeds {list(study.seeds)}; precision {', '.join(doc['precision']) or '?'}; "
+        f"machine {doc['machine']['host']} ({doc['machine']['cpu_count']} CPUs, GPU {doc['machine']['gpu']}); "
+        f"wall time of the runs {wall / 3600:.2f} h. Commit `{doc['commit']}`; command: `{command}`.",
+        "",
+        "## Recall",
+        "",
+        recall_markdown(rows) if rows else "(no finished run yet)",
+        "",
+        "Recall in % of the evaluated queries, mean +- std over the runs (seeds; seeds x fault draws for pooled "
+        "evaluations), (k/n) the run-mean count, [lo, hi] the 95% place-level bootstrap interval (10 m cells, runs "
+        "resampled too).",
+    ]
+    if comps:
+        md += [
+            "",
+            "## Comparisons",
+            "",
+            comparisons_markdown(comps),
+            "",
+            "The verdict is worded from the test: 'A beats B' only where the paired place-level bootstrap of the "
+            f"R@1 difference, Holm-adjusted over the {len([c for c in comps if not c.get('missing')])} comparisons "
+            f"of this table, gives p <= {ALPHA}. McNemar: exact test per run pair (same seed and evaluation).",
+        ]
+    if ext["yaw"]:
+        md += ["", "## Yaw", "", yaw_markdown(ext["yaw"])]
+    if missing:
+        md += ["", "## Not run yet", "", *[f"- {m}" for m in missing]]
+    atomic_write_text(out_dir / f"{study.name}.md", "\n".join(md) + "\n")
+    try:
+        from bevpr.study.plots import plot_study
+
+        plot_study(study, doc, index, out_dir / f"{study.name}.png")
+    except ImportError as e:
+        log.warning("no plot (%s): pip install matplotlib", e)
+    return doc

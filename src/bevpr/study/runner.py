@@ -1,0 +1,193 @@
+"""Run a study's runs: skip the finished ones, resume the interrupted ones, report progress and time left.
+
+Each run is one process (``bevpr.train``, ``bevpr.evaluate`` or the Scan Context baseline) with its
+folder fixed by the study (``hydra.run.dir``), so an interruption at any point loses at most the
+epoch in progress:
+
+- **done**: the folder holds ``test_queries.csv`` and ``test_summary.json`` (written last, atomically);
+  skipped. ``study_run.json`` beside them records the command, wall time and exit status.
+- **resume**: a training folder with ``checkpoints/last.ckpt`` (saved after every epoch) but no test
+  files restarts from it (``ckpt_path=<that file>``, never a search elsewhere).
+- **pending**: everything else (an evaluation waits for its training's ``best.ckpt``).
+
+With ``launcher`` (e.g. ``submitit_slurm``) each run is a one-job Hydra multirun through that launcher
+(``-m hydra/launcher=<launcher> hydra.sweep.dir=<folder> hydra.sweep.subdir=<leaf>``), and up to
+``jobs`` of them are in flight at once.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from bevpr.reporting.run_files import atomic_write_text
+from bevpr.study.spec import RunItem
+
+DONE_FILES = ("test_queries.csv", "test_summary.json")
+RECORD = "study_run.json"
+
+
+def run_status(item: RunItem) -> str:
+    """``done`` | ``resume`` | ``pending`` (see the module doc)."""
+    if all((item.run_dir / f).is_file() for f in DONE_FILES):
+        return "done"
+    if item.kind == "train" and (item.run_dir / "checkpoints" / "last.ckpt").is_file():
+        return "resume"
+    return "pending"
+
+
+def command(item: RunItem, launcher: str | None = None, python: str = sys.executable) -> list[str]:
+    """The process of a run (argv). Trainings resume from their own ``last.ckpt`` when it exists."""
+    d = item.run_dir.resolve()
+    if launcher:
+        place = ["-m", f"hydra/launcher={launcher}", f"hydra.sweep.dir={d.parent}", f"hydra.sweep.subdir={d.name}"]
+    else:
+        place = [f"hydra.run.dir={d}"]
+    if item.kind == "train":
+        resume = [f"ckpt_path={d / 'checkpoints' / 'last.ckpt'}"] if run_status(item) == "resume" else []
+        return [python, "-m", "bevpr.train", *item.overrides, *resume, *place]
+    if item.kind == "evaluate":
+        ckpt = item.parent.run_dir.resolve() / "checkpoints" / "best.ckpt"
+        return [python, "-m", "bevpr.evaluate", f"ckpt_path={ckpt}", *item.overrides, *place]
+    if item.kind == "scan_context":
+        return [python, "-m", "bevpr.baselines.scan_context", f"--out={d}", *item.overrides]
+    raise ValueError(f"unknown run kind {item.kind!r}")
+
+
+def read_record(item: RunItem) -> dict | None:
+    p = item.run_dir / RECORD
+    try:
+        return json.loads(p.read_text()) if p.is_file() else None
+    except json.JSONDecodeError:
+        return None
+
+
+def measured_minutes(items: Sequence[RunItem]) -> dict[tuple[str, str], float]:
+    """Mean measured wall minutes of the finished runs, per (kind, arm) and per (kind, "*")."""
+    acc: dict[tuple[str, str], list[float]] = {}
+    for it in items:
+        rec = read_record(it)
+        if rec and rec.get("returncode") == 0 and rec.get("wall_s"):
+            for key in ((it.kind, it.arm if it.kind == "train" else it.evaluation), (it.kind, "*")):
+                acc.setdefault(key, []).append(float(rec["wall_s"]) / 60.0)
+    return {k: sum(v) / len(v) for k, v in acc.items()}
+
+
+def estimate_minutes(item: RunItem, measured: dict) -> tuple[float, bool]:
+    """(minutes, measured?) of a run: the measured mean of its arm (trainings) or evaluation, else the study's estimate."""
+    key = (item.kind, item.arm if item.kind == "train" else item.evaluation)
+    if key in measured:
+        return measured[key], True
+    return item.minutes, False
+
+
+def _fmt_min(m: float) -> str:
+    return f"{m:.0f} min" if m < 120 else f"{m / 60:.1f} h"
+
+
+def default_execute(argv: list[str], log_path: Path) -> int:
+    """Run a process with its output in ``log_path`` (appended; a resumed run keeps its earlier log)."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "a") as log:
+        log.write(f"\n$ {' '.join(argv)}\n")
+        log.flush()
+        return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT).wait()
+
+
+def run_all(
+    items: Sequence[RunItem],
+    launcher: str | None = None,
+    jobs: int = 1,
+    execute: Callable[[list[str], Path], int] = default_execute,
+    print_fn: Callable[[str], None] = print,
+    keep_going: bool = True,
+) -> dict[str, int]:
+    """Run every run that is not done, in order (an evaluation after its training), ``jobs`` at a time.
+
+    Prints one progress line per finished run with the estimated time left (from the measured wall
+    times of the runs done so far, else the study's per-run estimates). Returns counts
+    ``{"done_before", "ran", "failed", "blocked"}``. ``execute(argv, log_path) -> returncode``.
+    """
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    todo = [it for it in items if run_status(it) != "done"]
+    counts = {"done_before": len(items) - len(todo), "ran": 0, "failed": 0, "blocked": 0}
+    if not todo:
+        print_fn(f"all {len(items)} runs done")
+        return counts
+    failed: set[Path] = set()
+    started = time.time()
+    pending = list(todo)
+    running: dict = {}
+
+    def launch(it: RunItem, pool):
+        argv = command(it, launcher)
+        t0 = time.time()
+        status = run_status(it)
+        print_fn(f"start {it.label} ({status}) -> {it.run_dir}")
+        fut = pool.submit(execute, argv, it.run_dir / "study_log.txt")
+        running[fut] = (it, argv, t0, status)
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        while pending or running:
+            for it in list(pending):
+                if len(running) >= max(1, jobs):
+                    break
+                if it.parent is not None and it.parent.run_dir in failed:
+                    pending.remove(it)
+                    counts["blocked"] += 1
+                    print_fn(f"skip {it.label}: its training failed")
+                    continue
+                if it.parent is not None and run_status(it.parent) != "done":
+                    continue  # waits for its training
+                pending.remove(it)
+                launch(it, pool)
+            if not running:
+                break
+            finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+            for fut in finished:
+                it, argv, t0, status = running.pop(fut)
+                try:
+                    rc = int(fut.result())
+                except Exception as e:  # noqa: BLE001 - a crashed executor is a failed run, not a dead study
+                    print_fn(f"{it.label}: {e}")
+                    rc = -1
+                wall = time.time() - t0
+                ok = rc == 0 and run_status(it) == "done"
+                rec = {"command": argv, "returncode": rc, "wall_s": wall, "started": t0, "resumed": status == "resume"}
+                if it.run_dir.is_dir() or ok:
+                    atomic_write_text(it.run_dir / RECORD, json.dumps(rec, indent=1))
+                counts["ran" if ok else "failed"] += 1
+                if not ok:
+                    failed.add(it.run_dir)
+                    if not keep_going:
+                        pending.clear()
+                left = [x for x in pending if x.parent is None or x.parent.run_dir not in failed]
+                left += [x for x, *_ in running.values()]
+                measured = measured_minutes(items)
+                eta = sum(estimate_minutes(x, measured)[0] for x in left) / max(1, jobs)
+                n_done = counts["done_before"] + counts["ran"]
+                what = "done" if ok else f"FAILED (rc {rc}, log {it.run_dir / 'study_log.txt'})"
+                print_fn(
+                    f"[{n_done}/{len(items)}] {what} "
+                    f"{it.label} in {_fmt_min(wall / 60)}; {len(left)} left, about {_fmt_min(eta)} "
+                    f"(elapsed {_fmt_min((time.time() - started) / 60)})"
+                )
+    return counts
+
+
+def budget_lines(items: Sequence[RunItem], jobs: int = 1) -> tuple[list[str], float]:
+    """Dry run: one line per run (status, minutes, measured or estimate) and the minutes left."""
+    measured = measured_minutes(items)
+    lines, left = [], 0.0
+    for it in items:
+        st = run_status(it)
+        m, real = estimate_minutes(it, measured)
+        if st != "done":
+            left += m
+        lines.append(f"{st:8s} {m:6.1f} min ({'measured' if real else 'estimate'})  {it.label}  -> {it.run_dir}")
+    return lines, left / max(1, jobs)

@@ -1,0 +1,295 @@
+"""Study definitions (``conf/study/<name>.yaml``) and their expansion into runs.
+
+A study names **arms** (a training recipe: ``bevpr.train`` overrides, or a training-free baseline),
+trains each arm with every seed, optionally **evaluates** every trained checkpoint again without
+retraining (``bevpr.evaluate`` overrides: held-out sessions, fault draws, towns, rigs), and lists the
+**comparisons** its table makes. Layout of a study file::
+
+    title: str                       # the table's title
+    paper: str                       # the paper's table / figure it answers (label), or "-"
+    question: str                    # what the study asks
+    seeds: [0, 1, 2]
+    common: [key=value, ...]         # overrides of every training of the study
+    arms:                            # name -> {train: [overrides], minutes: est. minutes per run,
+      vanilla_rgb: {train: [encoder=vanilla], minutes: 15}     #          kind: train | scan_context}
+    evaluations:                     # name -> {overrides: [bevpr.evaluate overrides], sessions: [...], minutes}
+    fault_draws:                     # generator of evaluations fault_d<draw> (see :func:`fault_evaluations`)
+    table: [EVAL:SESSION, ...]       # the rows of the recall table (default: test:query)
+    comparisons:                     # {a: ARM, b: ARM, on: EVAL:SESSION or a list; a_on / b_on per side}
+    plot: bars | faults | radius | matrix
+    radii: [1, 2, ...]               # plot radius: R@5 vs revisit radius (metres)
+
+EVAL ``test`` is the training run's own test; other names are entries of ``evaluations`` (a trailing
+``*`` pools several, e.g. ``fault_d*``: the fault draws). Run folders are named by the arm and a hash
+of everything that makes the run (overrides, seed), under a shared root: two studies that define the
+same arm share its trainings.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+STUDY_DIR = Path(__file__).resolve().parents[3] / "conf" / "study"
+ARM_KINDS = ("train", "scan_context")
+PLOTS = ("bars", "faults", "radius", "matrix")
+
+
+class StudyError(ValueError):
+    """A study file that is missing or malformed (the message names the file and the key)."""
+
+
+@dataclass(frozen=True)
+class Arm:
+    name: str
+    kind: str
+    overrides: tuple[str, ...]
+    minutes: float
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    name: str
+    overrides: tuple[str, ...]
+    sessions: tuple[str, ...]
+    minutes: float
+    levels: dict = field(default_factory=dict, hash=False, compare=False)  # session -> (family, level)
+
+
+@dataclass(frozen=True)
+class Side:
+    arm: str
+    on: str  # EVAL pattern
+    session: str
+
+    @property
+    def text(self) -> str:
+        return f"{self.arm} ({self.on}:{self.session})"
+
+
+@dataclass(frozen=True)
+class Comparison:
+    a: Side
+    b: Side
+
+
+@dataclass
+class Study:
+    name: str
+    path: Path
+    title: str
+    paper: str
+    question: str
+    seeds: tuple[int, ...]
+    common: tuple[str, ...]
+    arms: dict[str, Arm]
+    evaluations: dict[str, Evaluation]
+    table: list[tuple[str, str]]
+    comparisons: list[Comparison]
+    plot: str
+    radii: tuple[float, ...]
+    raw: dict
+
+    def eval_names(self, pattern: str) -> list[str]:
+        """The evaluation names an EVAL pattern selects (``test`` is the training's own test)."""
+        if pattern == "test":
+            return ["test"]
+        out = [n for n in self.evaluations if fnmatch.fnmatchcase(n, pattern)]
+        if not out:
+            raise StudyError(
+                f"{self.path}: '{pattern}' names no evaluation (known: test, {', '.join(self.evaluations)})"
+            )
+        return out
+
+
+def _where(path: Path, key: str) -> str:
+    return f"{path}: {key}"
+
+
+def _overrides(value, where: str) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    if not isinstance(value, list) or not all(isinstance(v, str) and "=" in v for v in value):
+        raise StudyError(f"{where}: expected a list of 'key=value' overrides, got {value!r}")
+    return tuple(value)
+
+
+def _side(study_path: Path, entry: dict, which: str, arms: dict) -> list[Side]:
+    arm = entry.get(which)
+    if arm not in arms:
+        raise StudyError(f"{_where(study_path, f'comparisons.{which}')}: unknown arm {arm!r} (known: {sorted(arms)})")
+    on = entry.get(f"{which}_on", entry.get("on", "test:query"))
+    out = []
+    for item in [on] if isinstance(on, str) else list(on):
+        ev, sep, sess = str(item).partition(":")
+        if not sep or not sess:
+            raise StudyError(f"{_where(study_path, 'comparisons.on')}: expected EVAL:SESSION, got {item!r}")
+        out.append(Side(arm, ev, sess))
+    return out
+
+
+def fault_evaluations(spec: dict, where: str) -> dict[str, Evaluation]:
+    """``fault_draws: {draws: [0, 1, 2], minutes: m, sessions: {NAME: {family, level, faults: {...}}}}``
+    -> evaluations ``fault_d<draw>``, each evaluating every NAME with ``faults.seed = draw``.
+
+    Each NAME is defined completely by the study (``base: query``, every fault key set, the ones not
+    given at 0), so the levels and draws do not depend on how the world config defines its sessions.
+    One draw is one rig (the faults are drawn per camera from ``faults.seed`` and the world seed)."""
+    from bevpr.data.synthetic.faults import FAULT_DEFAULTS
+
+    draws = spec.get("draws")
+    sessions = spec.get("sessions")
+    if not isinstance(draws, list) or not draws or not isinstance(sessions, dict) or not sessions:
+        raise StudyError(f"{where}: needs draws: [int, ...] and sessions: {{name: {{family, level, faults}}}}")
+    out = {}
+    for d in draws:
+        ov, levels = [f"data.test.queries=[{','.join(sessions)}]"], {}
+        for name, s in sessions.items():
+            faults = dict(s.get("faults") or {})
+            unknown = set(faults) - set(FAULT_DEFAULTS)
+            if unknown or "family" not in s or "level" not in s:
+                raise StudyError(
+                    f"{where}.sessions.{name}: needs family, level and faults with keys of {sorted(FAULT_DEFAULTS)}"
+                    + (f" (unknown {sorted(unknown)})" if unknown else "")
+                )
+            ov.append(f"+data.world.sessions.{name}.base={s.get('base', 'query')}")
+            for k in FAULT_DEFAULTS:
+                v = int(d) if k == "seed" else float(faults.get(k, 0.0))
+                ov.append(f"+data.world.sessions.{name}.faults.{k}={v}")
+            levels[name] = (str(s["family"]), float(s["level"]))
+        out[f"fault_d{d}"] = Evaluation(
+            f"fault_d{d}", tuple(ov), tuple(sessions), float(spec.get("minutes", 2.0)), levels
+        )
+    return out
+
+
+def load_study(name_or_path: str | Path, study_dir: Path = STUDY_DIR) -> Study:
+    """Read and check a study file (``NAME`` -> ``conf/study/NAME.yaml``, or a path)."""
+    p = Path(name_or_path)
+    path = p if p.suffix in (".yaml", ".yml") else Path(study_dir) / f"{name_or_path}.yaml"
+    if not path.is_file():
+        known = sorted(q.stem for q in Path(study_dir).glob("*.yaml"))
+        raise StudyError(f"{path}: no such study (known: {', '.join(known)})")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise StudyError(f"{path}: not valid YAML ({e})") from e
+    if not isinstance(raw.get("arms"), dict) or not raw["arms"]:
+        raise StudyError(f"{_where(path, 'arms')}: a study needs at least one arm")
+    arms = {}
+    for n, a in raw["arms"].items():
+        a = a or {}
+        kind = a.get("kind", "train")
+        if kind not in ARM_KINDS:
+            raise StudyError(f"{_where(path, f'arms.{n}.kind')}: expected one of {ARM_KINDS}, got {kind!r}")
+        arms[n] = Arm(n, kind, _overrides(a.get("train"), _where(path, f"arms.{n}.train")), float(a.get("minutes", 10)))
+    evals = {}
+    for n, e in (raw.get("evaluations") or {}).items():
+        ov = _overrides(e.get("overrides"), _where(path, f"evaluations.{n}.overrides"))
+        evals[n] = Evaluation(n, ov, tuple(e.get("sessions") or ["query"]), float(e.get("minutes", 2.0)))
+    if raw.get("fault_draws"):
+        evals.update(fault_evaluations(raw["fault_draws"], _where(path, "fault_draws")))
+    seeds = raw.get("seeds", [0, 1, 2])
+    if not isinstance(seeds, list) or not all(isinstance(s, int) for s in seeds) or not seeds:
+        raise StudyError(f"{_where(path, 'seeds')}: expected a list of integers, got {seeds!r}")
+    plot = raw.get("plot", "bars")
+    if plot not in PLOTS:
+        raise StudyError(f"{_where(path, 'plot')}: expected one of {PLOTS}, got {plot!r}")
+    table = []
+    for item in raw.get("table") or ["test:query"]:
+        ev, _, sess = str(item).partition(":")
+        table.append((ev, sess or "query"))
+    comps = []
+    for i, c in enumerate(raw.get("comparisons") or []):
+        if not isinstance(c, dict):
+            raise StudyError(f"{_where(path, f'comparisons[{i}]')}: expected {{a, b, on}}, got {c!r}")
+        sa, sb = _side(path, c, "a", arms), _side(path, c, "b", arms)
+        if len(sa) != len(sb):
+            raise StudyError(f"{_where(path, f'comparisons[{i}]')}: a_on and b_on list different numbers of items")
+        comps += [Comparison(x, y) for x, y in zip(sa, sb)]
+    study = Study(
+        name=path.stem,
+        path=path,
+        title=str(raw.get("title", path.stem)),
+        paper=str(raw.get("paper", "-")),
+        question=str(raw.get("question", "")).strip(),
+        seeds=tuple(seeds),
+        common=_overrides(raw.get("common"), _where(path, "common")),
+        arms=arms,
+        evaluations=evals,
+        table=table,
+        comparisons=comps,
+        plot=plot,
+        radii=tuple(float(r) for r in raw.get("radii", [1, 2, 3, 5, 7.5, 10, 15, 20, 25])),
+        raw=raw,
+    )
+    for ev, _ in table:
+        study.eval_names(ev)
+    for c in comps:
+        study.eval_names(c.a.on), study.eval_names(c.b.on)
+    return study
+
+
+def list_studies(study_dir: Path = STUDY_DIR) -> list[str]:
+    return sorted(p.stem for p in Path(study_dir).glob("*.yaml"))
+
+
+@dataclass
+class RunItem:
+    """One process of a study: a training (or baseline), or an evaluation of a trained checkpoint."""
+
+    kind: str  # train | evaluate | scan_context
+    arm: str
+    seed: int | None
+    evaluation: str  # "test" for trainings
+    run_dir: Path
+    overrides: tuple[str, ...]
+    minutes: float
+    parent: RunItem | None = None  # the training an evaluation evaluates
+
+    @property
+    def label(self) -> str:
+        s = "" if self.seed is None else f" seed {self.seed}"
+        return f"{self.arm}{s}" + ("" if self.evaluation == "test" else f" @ {self.evaluation}")
+
+
+def _digest(parts) -> str:
+    return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:8]
+
+
+def expand_runs(study: Study, root: Path, extra: tuple[str, ...] = ()) -> list[RunItem]:
+    """Every run of the study in order (trainings first, each followed by its evaluations).
+
+    ``extra`` overrides (command line) apply to every training and enter the run folders' names."""
+    items: list[RunItem] = []
+    for arm in study.arms.values():
+        if arm.kind == "scan_context":
+            ov = (*study.common, *arm.overrides, *extra)
+            items.append(
+                RunItem(
+                    "scan_context",
+                    arm.name,
+                    None,
+                    "test",
+                    root / f"{arm.name}-{_digest([arm.kind, ov])}",
+                    ov,
+                    arm.minutes,
+                )
+            )
+            continue
+        train_ov = (*study.common, *arm.overrides, *extra)
+        folder = root / f"{arm.name}-{_digest(['train', train_ov])}"
+        for seed in study.seeds:
+            t = RunItem(
+                "train", arm.name, seed, "test", folder / f"seed{seed}", (*train_ov, f"seed={seed}"), arm.minutes
+            )
+            items.append(t)
+            for ev in study.evaluations.values():
+                d = t.run_dir / "eval" / f"{ev.name}-{_digest(list(ev.overrides))}"
+                items.append(RunItem("evaluate", arm.name, seed, ev.name, d, ev.overrides, ev.minutes, parent=t))
+    return items
