@@ -134,6 +134,7 @@ def evaluate_retrieval(
     q_polar: np.ndarray | torch.Tensor | None = None,
     db_branches: Mapping[str, np.ndarray] | None = None,
     q_branches: Mapping[str, np.ndarray] | None = None,
+    ranking: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> RetrievalResult:
     """Evaluate query descriptors (M, D) against database descriptors (N, D).
 
@@ -147,6 +148,9 @@ def evaluate_retrieval(
         db_yaw, q_yaw: (N,), (M,) radians, with ``db_polar`` / ``q_polar`` (N, ...) / (M, ...) polar BEVs:
             yaw error of each query's top-1 pair by phase correlation.
         db_branches, q_branches: name -> (N, Db) / (M, Db) descriptors of one branch each (R@1/5 per branch).
+        ranking: (neighbours (M, depth) int, distances (M, depth)) best first, for a method that does not rank
+            by L2 on descriptors (e.g. Scan Context, ``bevpr.baselines.scan_context``); ``db_desc`` / ``q_desc``
+            then only give the set sizes. depth = min(max(n_values, n@1%, top_k, 5), |db|).
     Raises:
         ValueError: empty sets, mismatched lengths, or no query with a positive at the revisit radius.
     """
@@ -165,9 +169,16 @@ def evaluate_retrieval(
     n_values = [int(n) for n in n_values]
     n1p = one_percent_n(len(db_desc))
     depth = min(max(n_values + [n1p, int(top_k), 5]), len(db_desc))
-    index = FlatL2Index(db_desc.shape[1])
-    index.add(db_desc)
-    desc_dist, nn = index.search(q_desc, depth)
+    if ranking is None:
+        index = FlatL2Index(db_desc.shape[1])
+        index.add(db_desc)
+        desc_dist, nn = index.search(q_desc, depth)
+    else:
+        nn, desc_dist = np.asarray(ranking[0], dtype=np.int64), np.asarray(ranking[1], dtype=np.float32)
+        if nn.shape != (len(q_desc), depth) or desc_dist.shape != nn.shape:
+            raise ValueError(
+                f"retrieval: ranking must be two ({len(q_desc)}, {depth}) arrays, got {nn.shape}, {desc_dist.shape}"
+            )
     geo = np.linalg.norm(db_xy[nn] - q_xy[:, None, :], axis=-1)  # (M, depth) metres
     nearest, _ = cKDTree(db_xy).query(q_xy, k=1)
     has_pos = nearest <= revisit
