@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from bevpr.baselines.scan_context import ScanContextParams, rank, ring_key, scan_context, sc_distance
+from bevpr.baselines.scan_context import ScanContextParams, rank, ring_key, sc_distance, scan_context
 from bevpr.evaluation.retrieval import evaluate_retrieval
 
 P = ScanContextParams(num_rings=8, num_sectors=24, max_range=40.0)
