@@ -1,0 +1,220 @@
+"""bevpr.study: expansion, skip-finished / resume / failure handling, the report and its test-driven wording.
+
+The train call is mocked (a fake executor writes the run folder a tested training leaves), so these tests run
+in about a second; tests at the end check that every committed study composes with Hydra (and on SLURM)."""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bevpr.reporting.run_files import QUERY_COLUMNS
+from bevpr.study.analysis import verdict
+from bevpr.study.report import write_report
+from bevpr.study.runner import budget_lines, command, run_all, run_status
+from bevpr.study.spec import STUDY_DIR, StudyError, expand_runs, list_studies, load_study
+
+M = 40  # queries, each in its own 10 m place block
+
+
+def _write_run(run_dir: Path, seed: int, hits: np.ndarray) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / "test_queries.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(QUERY_COLUMNS)
+        for i, h in enumerate(hits):
+            d = 0.5 if h else 30.0
+            w.writerow(
+                [
+                    f"query/{i}",
+                    "query",
+                    i,
+                    25.0 * i,
+                    0.0,
+                    0.0,
+                    "db/1;db/2;db/3;db/4;db/5",
+                    ";".join([f"{d:.3f}"] * 5),
+                    "0.1;0.2;0.3;0.4;0.5",
+                    int(h),
+                    1 if h else "",
+                    "1.0",
+                    1,
+                    "0.400",
+                ]
+            )
+    (run_dir / "config.yaml").write_text(f"seed: {seed}\ntrainer: {{precision: bf16-mixed}}\n")
+    (run_dir / "test_summary.json").write_text("{}")
+
+
+def _study(tmp_path: Path, a_hits: int, b_hits: int) -> Path:
+    p = tmp_path / "tiny.yaml"
+    p.write_text(
+        "title: tiny\nquestion: is a better than b?\nseeds: [0]\ncommon: [debug=fast]\n"
+        "arms:\n  a: {train: [encoder=vanilla], minutes: 0.1}\n  b: {train: [encoder=deformable], minutes: 0.2}\n"
+        "comparisons:\n  - {a: a, b: b}\n"
+    )
+    (tmp_path / "hits.json").write_text(json.dumps({"a": a_hits, "b": b_hits}))
+    return p
+
+
+class FakeTrain:
+    """Stands in for ``python -m bevpr.train``: writes the tested run folder; ``fail`` arms exit 1."""
+
+    def __init__(self, tmp_path: Path, fail: tuple[str, ...] = ()):
+        self.hits = json.loads((tmp_path / "hits.json").read_text())
+        self.calls: list[list[str]] = []
+        self.fail = fail
+
+    def __call__(self, argv: list[str], log_path: Path) -> int:
+        self.calls.append(argv)
+        run_dir = Path(next(a.split("=", 1)[1] for a in argv if a.startswith("hydra.run.dir=")))
+        arm = "a" if "encoder=vanilla" in argv else "b"
+        if arm in self.fail:
+            (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+            (run_dir / "checkpoints" / "last.ckpt").write_bytes(b"")  # killed after an epoch
+            return 1
+        k = self.hits[arm]
+        _write_run(run_dir, 0, np.arange(M) < k)
+        return 0
+
+
+def test_runner_skips_finished_runs_and_reports_progress(tmp_path):
+    study = load_study(_study(tmp_path, 36, 20))
+    items = expand_runs(study, tmp_path / "runs")
+    assert [it.label for it in items] == ["a seed 0", "b seed 0"]
+    assert items[0].run_dir != items[1].run_dir and items[0].run_dir.name == "seed0"
+    fake, lines = FakeTrain(tmp_path), []
+    counts = run_all(items, execute=fake, print_fn=lines.append)
+    assert counts == {"done_before": 0, "ran": 2, "failed": 0, "blocked": 0}
+    assert any(line.startswith("[1/2] done a seed 0") and "1 left, about" in line for line in lines)
+    assert all(run_status(it) == "done" for it in items)
+    rec = json.loads((items[0].run_dir / "study_run.json").read_text())
+    assert rec["returncode"] == 0 and rec["wall_s"] >= 0
+    counts = run_all(items, execute=fake, print_fn=lines.append)  # again: nothing to do
+    assert counts["ran"] == 0 and counts["done_before"] == 2 and len(fake.calls) == 2
+    # extra overrides are part of a run's identity: other folders
+    other = expand_runs(study, tmp_path / "runs", ("trainer.max_epochs=1",))
+    assert {it.run_dir for it in other}.isdisjoint({it.run_dir for it in items})
+    _, left = budget_lines(other)
+    assert left == pytest.approx(0.3)
+
+
+def test_interrupted_training_resumes_from_its_own_last_ckpt_and_blocks_nothing_else(tmp_path):
+    study = load_study(_study(tmp_path, 30, 30))
+    items = expand_runs(study, tmp_path / "runs")
+    fake = FakeTrain(tmp_path, fail=("a",))
+    counts = run_all(items, execute=fake, print_fn=lambda s: None)
+    assert counts["failed"] == 1 and counts["ran"] == 1  # b still ran
+    assert run_status(items[0]) == "resume"
+    argv = command(items[0])
+    assert f"ckpt_path={(items[0].run_dir / 'checkpoints' / 'last.ckpt').resolve()}" in argv
+    assert "ckpt_path" not in " ".join(command(items[1]))
+    fake.fail = ()
+    counts = run_all(items, execute=fake, print_fn=lambda s: None)
+    assert counts["ran"] == 1 and counts["done_before"] == 1
+    assert any(a.startswith("ckpt_path=") for a in fake.calls[-1])
+
+
+def test_report_wording_follows_the_paired_test(tmp_path):
+    study = load_study(_study(tmp_path, 38, 12))
+    items = expand_runs(study, tmp_path / "runs")
+    run_all(items, execute=FakeTrain(tmp_path), print_fn=lambda s: None)
+    doc = write_report(study, items, tmp_path / "results", "python -m bevpr.study tiny")
+    c = doc["comparisons"][0]
+    assert c["mcnemar"][0]["a_only"] == 26 and c["mcnemar"][0]["b_only"] == 0
+    assert c["bootstrap"]["diff"] == pytest.approx(26 / M) and c["p_holm"] <= 0.05
+    assert c["verdict"] == "a (test:query) beats b (test:query)"
+    md = (tmp_path / "results" / "tiny.md").read_text()
+    assert "**a (test:query) beats b (test:query)**" in md
+    r1 = {r["label"]: r["metrics"]["R@1"] for r in doc["rows"]}
+    assert (r1["a"]["k"], r1["a"]["n"]) == (38, M) and r1["a"]["wilson"][0] < 0.95 < r1["a"]["wilson"][1]
+    assert doc["precision"] == ["bf16-mixed"] and doc["seeds"] == [0] and doc["bevpr_results"] == 1
+    assert (tmp_path / "results" / "tiny.png").stat().st_size > 1000
+
+
+def test_report_says_no_difference_when_the_test_does_not_reject(tmp_path):
+    study = load_study(_study(tmp_path, 21, 20))
+    items = expand_runs(study, tmp_path / "runs")
+    run_all(items, execute=FakeTrain(tmp_path), print_fn=lambda s: None)
+    doc = write_report(study, items, tmp_path / "results", "cmd")
+    c = doc["comparisons"][0]
+    assert c["p_holm"] > 0.05 and c["verdict"].startswith("no significant difference")
+    md = (tmp_path / "results" / "tiny.md").read_text()
+    assert "**no significant difference between a (test:query) and b (test:query)**" in md and "beats b" not in md
+
+
+def test_verdict_direction_and_threshold():
+    assert verdict("A", "B", -0.1, 0.01) == "B beats A"
+    assert verdict("A", "B", 0.1, 0.051).startswith("no significant")
+    assert verdict("A", "B", 0.0, 0.0).startswith("no significant")
+
+
+def test_bad_study_files_are_refused_with_the_key(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("arms:\n  a: {train: [encoder=vanilla]}\ncomparisons:\n  - {a: a, b: zz}\n")
+    with pytest.raises(StudyError, match=r"comparisons.b.*unknown arm 'zz'"):
+        load_study(p)
+    p.write_text("arms:\n  a: {train: encoder=vanilla}\n")
+    with pytest.raises(StudyError, match=r"arms.a.train: expected a list"):
+        load_study(p)
+    with pytest.raises(StudyError, match="no such study"):
+        load_study("no_such_study")
+
+
+def test_committed_studies_compose_and_their_fault_sessions_resolve():
+    """Every training of every study composes with Hydra; every evaluation's data overrides give a valid world."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from bevpr.data.synthetic.sessions import session_specs
+
+    names = list_studies()
+    assert {"vanilla_vs_deformable", "robustness_deploy", "robustness_train", "representation"} <= set(names)
+    seen = set()
+    with initialize_config_dir(config_dir=str(STUDY_DIR.parent), version_base="1.3"):
+        for name in names:
+            study = load_study(name)
+            for it in expand_runs(study, Path("unused")):
+                key = (it.kind, it.overrides if it.kind != "evaluate" else (it.parent.overrides, it.overrides))
+                if it.kind == "scan_context" or key in seen or (it.seed or 0) > 0:
+                    continue
+                seen.add(key)
+                if it.kind == "train":
+                    compose("train", overrides=list(it.overrides))
+                    continue
+                cfg = compose("train", overrides=list(it.parent.overrides))
+                OmegaConf.set_struct(cfg, False)
+                for o in it.overrides:
+                    k, v = o.lstrip("+").split("=", 1)
+                    OmegaConf.update(cfg, k, yaml_value(v), merge=True)
+                specs = session_specs(OmegaConf.to_container(cfg.data.world, resolve=True))
+                for s in OmegaConf.to_container(cfg.data.test.queries):
+                    assert s in specs, (name, it.evaluation, s)
+    deploy = load_study("robustness_deploy")
+    levels = deploy.evaluations["fault_d2"].levels
+    assert len(deploy.evaluations) == 3 and levels["rot4deg"] == ("rotation", 4.0)
+    assert "+data.world.sessions.rot4deg.faults.seed=2" in deploy.evaluations["fault_d2"].overrides
+
+
+def yaml_value(v: str):
+    import yaml
+
+    return yaml.safe_load(v)
+
+
+def test_slurm_launcher_composes(tmp_path):
+    """--launcher submitit_slurm: each run is a one-job Hydra multirun through the submitit launcher."""
+    from hydra import compose, initialize_config_dir
+
+    study = load_study("vanilla_vs_deformable")
+    it = expand_runs(study, tmp_path)[0]
+    argv = command(it, launcher="submitit_slurm")
+    assert argv[1:3] == ["-m", "bevpr.train"] and "-m" in argv[3:] and "hydra/launcher=submitit_slurm" in argv
+    assert f"hydra.sweep.dir={it.run_dir.resolve().parent}" in argv and not any("hydra.run.dir" in a for a in argv)
+    hydra_args = [a for a in argv[3:] if a not in ("-m",)]
+    with initialize_config_dir(config_dir=str(STUDY_DIR.parent), version_base="1.3"):
+        cfg = compose("train", overrides=hydra_args, return_hydra_config=True)
+    assert "SlurmLauncher" in cfg.hydra.launcher._target_
+    assert cfg.hydra.sweep.subdir == "seed0"
