@@ -172,25 +172,25 @@ def test_committed_studies_compose_and_their_fault_sessions_resolve():
 
     names = list_studies()
     assert {"vanilla_vs_deformable", "robustness_deploy", "robustness_train", "representation"} <= set(names)
-    seen = set()
+    composed, checked = {}, set()
     with initialize_config_dir(config_dir=str(STUDY_DIR.parent), version_base="1.3"):
         for name in names:
             study = load_study(name)
             for it in expand_runs(study, Path("unused")):
-                key = (it.kind, it.overrides if it.kind != "evaluate" else (it.parent.overrides, it.overrides))
-                if it.kind == "scan_context" or key in seen or (it.seed or 0) > 0:
+                if it.kind == "scan_context" or (it.seed or 0) > 0:
                     continue
-                seen.add(key)
-                if it.kind == "train":
-                    compose("train", overrides=list(it.overrides))
+                train = it.parent.overrides if it.kind == "evaluate" else it.overrides
+                if train not in composed:
+                    composed[train] = compose("train", overrides=list(train))
+                if it.kind != "evaluate" or (train, it.overrides) in checked:
                     continue
-                cfg = compose("train", overrides=list(it.parent.overrides))
-                OmegaConf.set_struct(cfg, False)
+                checked.add((train, it.overrides))
+                cfg = OmegaConf.create(OmegaConf.to_container(composed[train].data, resolve=False))
                 for o in it.overrides:
                     k, v = o.lstrip("+").split("=", 1)
-                    OmegaConf.update(cfg, k, yaml_value(v), merge=True)
-                specs = session_specs(OmegaConf.to_container(cfg.data.world, resolve=True))
-                for s in OmegaConf.to_container(cfg.data.test.queries):
+                    OmegaConf.update(cfg, k.removeprefix("data."), yaml_value(v), merge=True)
+                specs = session_specs(OmegaConf.to_container(cfg.world, resolve=True))
+                for s in OmegaConf.to_container(cfg.test.queries):
                     assert s in specs, (name, it.evaluation, s)
     deploy = load_study("robustness_deploy")
     levels = deploy.evaluations["fault_d2"].levels
