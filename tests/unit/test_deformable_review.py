@@ -1,0 +1,80 @@
+"""Checks behind experiments/results/deformable_review.md (deformable BEV encoder vs the paper / BEVFormer).
+
+The default rig is four-fold symmetric: a 90 deg body yaw permutes its cameras, so feeding the views' features
+shifted by one camera must give the BEV rotated by 90 deg if the encoder is yaw-equivariant (what the DFT's
+rotation invariance of the descriptor relies on)."""
+
+import pytest
+import torch
+
+from bevpr.data import keys
+from bevpr.data.synthetic.rigs import build_rig
+from bevpr.models.encoders.deformable_bev import DeformableBEVEncoder
+from bevpr.models.encoders.vanilla_bev import VanillaBEVEncoder
+
+H, W, C, S = 96, 192, 16, 12
+COMMON = {"in_channels": C, "out_channels": C, "bev_range": 32.0, "z_range": (0.0, 8.0), "grid_size": S}
+
+
+@pytest.fixture(scope="module")
+def rig():
+    r = build_rig("default", (H, W))
+    K = torch.as_tensor(r.intrinsics(), dtype=torch.float32)[None]
+    T = torch.as_tensor(r.extrinsics(), dtype=torch.float32)[None]
+    batch = {keys.IMAGES: torch.zeros(1, K.shape[1], 3, H, W), keys.INTRINSICS: K, keys.T_BODY_CAM: T}
+    torch.manual_seed(0)
+    return batch, torch.randn(1, K.shape[1], C, H // 8, W // 8)
+
+
+def _equivariance_error(enc, batch, feats) -> float:
+    with torch.no_grad():
+        a, b = enc(feats, batch), enc(torch.roll(feats, 1, dims=1), batch)
+    return min(float((b - torch.rot90(a, k, dims=(-2, -1))).norm() / a.norm()) for k in range(4))
+
+
+def _radial(enc: DeformableBEVEncoder) -> None:
+    """The proposed fix, applied to the parameters: queries / positions a function of the cell's radius only."""
+    c = torch.arange(enc.grid_size) - (enc.grid_size - 1) / 2
+    _, ring = torch.unique((c[:, None] ** 2 + c[None, :] ** 2).reshape(-1), return_inverse=True)
+    with torch.no_grad():
+        for p in (enc.query, enc.pos):
+            mean = torch.zeros(int(ring.max()) + 1, p.shape[1]).index_add_(0, ring, p) / torch.bincount(ring)[:, None]
+            p.copy_(mean[ring])
+
+
+def test_attention_weights_sum_to_one_over_the_visible_anchors(rig):
+    batch, feats = rig
+    torch.manual_seed(1)
+    enc = DeformableBEVEncoder(**COMMON, num_anchors=4, num_points=2)
+    ca = enc.layers[0].cross_attn
+    with torch.no_grad():
+        ca.attention_weights.weight.normal_()  # non-uniform weights
+        views = enc._views(batch, (H, W), tuple(feats.shape[-2:]), feats.dtype)
+        q_sel = (enc.query + enc.pos)[views.index]
+        _, w = ca.locations_and_weights(q_sel, views)  # (BV, L, heads, A * P)
+    valid = views.anchor_valid.repeat_interleave(2, dim=-1)[:, :, None, :].expand_as(w)
+    rows = views.anchor_valid.any(-1)
+    torch.testing.assert_close(w.sum(-1)[rows], torch.ones_like(w.sum(-1)[rows]))
+    assert float(w[~valid].abs().max()) == 0.0  # anchors the view does not see get no weight
+
+
+def test_vanilla_projection_and_radial_deformable_are_yaw_equivariant(rig):
+    batch, feats = rig
+    torch.manual_seed(2)
+    vanilla = VanillaBEVEncoder(**COMMON, num_heights=8, compress_kernel=1, num_refine=0)
+    assert _equivariance_error(vanilla, batch, feats) < 1e-5
+    deformable = DeformableBEVEncoder(**COMMON, num_anchors=4)
+    _radial(deformable)
+    assert _equivariance_error(deformable, batch, feats) < 1e-5
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="per-cell learned queries and positional embeddings (a fixed body-frame pattern) break the deformable "
+    "BEV's yaw equivariance, which the DFT descriptor's rotation invariance needs; fix: radius-only queries "
+    "(experiments/results/deformable_review.md, finding 1)",
+)
+def test_deformable_bev_is_yaw_equivariant(rig):
+    batch, feats = rig
+    torch.manual_seed(3)
+    assert _equivariance_error(DeformableBEVEncoder(**COMMON, num_anchors=4), batch, feats) < 1e-3
