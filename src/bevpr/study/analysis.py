@@ -114,7 +114,16 @@ def _pairs(a: SideHits, b: SideHits) -> list[tuple[int, int]]:
     if len(b.keys) == 1 and b.keys[0][0] is None:
         return [(i, 0) for i in range(len(a.keys))]
     ib = {k: j for j, k in enumerate(b.keys)}
-    return [(i, ib[k]) for i, k in enumerate(a.keys) if k in ib]
+    exact = [(i, ib[k]) for i, k in enumerate(a.keys) if k in ib]
+    if exact:
+        return exact
+    # the same model on two evaluations (e.g. clean vs faulty): pair the runs of each seed in order
+    out = []
+    for seed in dict.fromkeys(s for s, _ in a.keys):
+        ia = [i for i, (s, _) in enumerate(a.keys) if s == seed]
+        jb = [j for j, (s, _) in enumerate(b.keys) if s == seed]
+        out += list(zip(ia, jb))
+    return out
 
 
 def compare_sides(study: Study, index: dict, a: Side, b: Side, n: int = 1, n_boot: int = 10000) -> dict | None:
