@@ -1,11 +1,12 @@
 # python -m bevpr.study backbones     (as budget allows; no pretrained weights offline: backbone.pretrained=false)
+order: 9               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Backbones (deformable BEV-DFT, RGB)"
 paper: "backbone figure"
 question: How does the image backbone change R@1 of the deformable BEV-DFT model (trained from scratch here)?
 seeds: [0, 1, 2]
 common: []
 arms:
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
   deformable_resnet18: {train: [+experiment=table2_deformable_rgb, backbone=resnet18], minutes: 30}
   deformable_resnet34: {train: [+experiment=table2_deformable_rgb, backbone=resnet34], minutes: 50}
   deformable_effb0: {train: [+experiment=table2_deformable_rgb, backbone=efficientnet_b0], minutes: 45}

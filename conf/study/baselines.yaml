@@ -1,4 +1,5 @@
 # python -m bevpr.study baselines
+order: 8               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Baselines the paper compares with: NetVLAD (panorama, BEV) and Scan Context (LiDAR, training-free)"
 paper: tab:vpr_result
 question: >
@@ -10,8 +11,8 @@ arms:
   netvlad_pano: {train: [encoder=panorama, aggregator=netvlad], minutes: 6}
   netvlad_bev: {train: [encoder=deformable, aggregator=netvlad], minutes: 7}
   pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
-  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "measured (issue 11: fusion 16-19 min)"}
   scan_context: {kind: scan_context, minutes: 3}
 table: [test:query]
 comparisons:

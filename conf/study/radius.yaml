@@ -1,5 +1,6 @@
 # python -m bevpr.study radius   (no new training beyond vanilla_vs_deformable and representation's panorama)
 # R@5 at each revisit radius is recomputed from the per-query tables (top-10 planar distances, nearest positive).
+order: 7               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Recall@5 vs revisit radius"
 paper: "figure Recall@5 vs. Revisit Criteria"
 question: How does R@5 grow with the revisit radius (the distance under which a retrieved place counts as correct)?
@@ -7,10 +8,10 @@ seeds: [0, 1, 2]
 common: []
 arms:
   pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
-  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
-  vanilla_fusion: {train: [+experiment=table2_vanilla_fusion], minutes: 19}
-  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16}
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
+  vanilla_fusion: {train: [+experiment=table2_vanilla_fusion], minutes: 19, cost: "measured (issue 11: fusion 16-19 min)"}
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "measured (issue 11: fusion 16-19 min)"}
 table: [test:query]
 radii: [1, 2, 3, 5, 7.5, 10, 15, 20]   # the CSV keeps the top 10 retrieved frames: enough for R@5
 plot: radius

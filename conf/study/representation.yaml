@@ -1,4 +1,5 @@
 # python -m bevpr.study representation
+order: 4               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Representation: panorama-GeM, BEV-GeM, BEV-DFT, RGB and fusion (late fusion for the panorama)"
 paper: tab:representation
 question: >
@@ -9,10 +10,10 @@ common: []
 arms:
   pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
   bev_gem_rgb: {train: [+experiment=table1_bev_rgb_gem], minutes: 6.5}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}       # BEV-DFT
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}       # BEV-DFT
   pano_gem_fusion: {train: [+experiment=table1_panorama_fusion], minutes: 8}
   bev_gem_fusion: {train: [+experiment=table1_bev_fusion_gem], minutes: 16}
-  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16}  # BEV-DFT fusion
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "measured (issue 11: fusion 16-19 min)"}  # BEV-DFT fusion
 table: [test:query]
 comparisons:
   - {a: bev_gem_rgb, b: pano_gem_rgb}

@@ -1,6 +1,7 @@
 # python -m bevpr.study rig_transfer
 # Train on each rig preset (bevpr.data.synthetic.rigs), evaluate every checkpoint on every preset in a held-out
 # town (data.seed=7). *_rgb arms are the default-rig trainings (shared with the other studies).
+order: 5               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Rig transfer: train rig x test rig, held-out town (data.seed=7), per encoder"
 paper: "- (no paper has it)"
 question: >
@@ -9,10 +10,10 @@ question: >
 seeds: [0, 1, 2]
 common: []
 arms:
-  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
   vanilla_nclt_like: {train: [+experiment=table2_vanilla_rgb, data.rig=nclt_like], minutes: 18}
   vanilla_oxford_like: {train: [+experiment=table2_vanilla_rgb, data.rig=oxford_like], minutes: 15}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
   deformable_nclt_like: {train: [+experiment=table2_deformable_rgb, data.rig=nclt_like], minutes: 8}
   deformable_oxford_like: {train: [+experiment=table2_deformable_rgb, data.rig=oxford_like], minutes: 6.5}
 evaluations:

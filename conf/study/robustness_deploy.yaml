@@ -2,6 +2,7 @@
 # Trained on the clean world (the same trainings as vanilla_vs_deformable's RGB arms), evaluated without
 # retraining on miscalibrated / unsynchronized query rigs: each level defined here completely (base: query,
 # every fault key set), with 3 independent draws (faults.seed = draw; one draw = one rig, drawn per camera).
+order: 2               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Robustness at deploy time: R@1 vs calibration and synchronization error of the query rig"
 paper: "Sec. V-C (deformable attention vs inaccurate calibration and synchronization)"
 question: >
@@ -11,8 +12,8 @@ question: >
 seeds: [0, 1, 2]
 common: []
 arms:
-  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
 fault_draws:
   draws: [0, 1, 2]
   minutes: 4            # estimate: rendering 9 fault sessions of the test region (first use) + inference

@@ -2,6 +2,7 @@
 # The paper's setting (Oxford's imperfect calibration): the faults are in a TRAINING session (query, whose
 # train region is trained on) and in the test queries. faults.seed stays 0 in training and in the evaluated
 # sessions, so the faulty test rig is the rig seen in training (one rig, as a real car has).
+order: 3               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Robustness at training time: faults in a training session (rotation 0 / 2 deg, time offset 0 / 50 ms)"
 paper: "Sec. V-C (Oxford: trained on imperfect calibration)"
 question: >
@@ -10,8 +11,8 @@ question: >
 seeds: [0, 1, 2]
 common: []
 arms:
-  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
   vanilla_rot2: {train: [+experiment=table2_vanilla_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 15}
   deformable_rot2: {train: [+experiment=table2_deformable_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 6.5}
   vanilla_sync50: {train: [+experiment=table2_vanilla_rgb, +data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 15}

@@ -1,4 +1,5 @@
 # python -m bevpr.study vanilla_vs_deformable     (docs/studies.md; run folders under outputs/studies)
+order: 1               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Vanilla vs deformable BEV encoder, RGB and vision-LiDAR fusion (benchmark world, test region)"
 paper: tab:vpr_result
 question: >
@@ -8,10 +9,10 @@ question: >
 seeds: [0, 1, 2]
 common: []          # the default recipe (conf/train.yaml: tiny backbone, 3 epochs, CPU)
 arms:               # minutes: per run on 2 shared CPU cores (issue 11, old world; estimates for this world)
-  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
-  vanilla_fusion: {train: [+experiment=table2_vanilla_fusion], minutes: 19}
-  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16}
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
+  vanilla_fusion: {train: [+experiment=table2_vanilla_fusion], minutes: 19, cost: "measured (issue 11: fusion 16-19 min)"}
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "measured (issue 11: fusion 16-19 min)"}
 table: [test:query]
 comparisons:
   - {a: deformable_rgb, b: vanilla_rgb}

@@ -1,4 +1,5 @@
 # python -m bevpr.study yaw      (no new training: the vanilla_vs_deformable runs)
+order: 6               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Yaw estimation: error quartiles and share of queries localized with a yaw error under 5 deg"
 paper: tab:yaw_estimation
 question: >
@@ -7,9 +8,9 @@ question: >
 seeds: [0, 1, 2]
 common: []
 arms:
-  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5}
-  vanilla_fusion: {train: [+experiment=table2_vanilla_fusion], minutes: 19}
-  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16}
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
+  vanilla_fusion: {train: [+experiment=table2_vanilla_fusion], minutes: 19, cost: "measured (issue 11: fusion 16-19 min)"}
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "measured (issue 11: fusion 16-19 min)"}
 table: [test:query]
 plot: bars

@@ -4,6 +4,7 @@ The train call is mocked (a fake executor writes the run folder a tested trainin
 in about a second; tests at the end check that every committed study composes with Hydra (and on SLURM)."""
 
 import csv
+import importlib.util
 import json
 from pathlib import Path
 
@@ -131,7 +132,8 @@ def test_report_wording_follows_the_paired_test(tmp_path):
     r1 = {r["label"]: r["metrics"]["R@1"] for r in doc["rows"]}
     assert (r1["a"]["k"], r1["a"]["n"]) == (38, M) and r1["a"]["wilson"][0] < 0.95 < r1["a"]["wilson"][1]
     assert doc["precision"] == ["bf16-mixed"] and doc["seeds"] == [0] and doc["bevpr_results"] == 1
-    assert (tmp_path / "results" / "tiny.png").stat().st_size > 1000
+    if importlib.util.find_spec("matplotlib"):
+        assert (tmp_path / "results" / "tiny.png").stat().st_size > 1000
 
 
 def test_report_says_no_difference_when_the_test_does_not_reject(tmp_path):
@@ -143,6 +145,22 @@ def test_report_says_no_difference_when_the_test_does_not_reject(tmp_path):
     assert c["p_holm"] > 0.05 and c["verdict"].startswith("no significant difference")
     md = (tmp_path / "results" / "tiny.md").read_text()
     assert "**no significant difference between a (test:query) and b (test:query)**" in md and "beats b" not in md
+
+
+def test_budget_counts_a_shared_training_once(tmp_path):
+    from bevpr.study.budget import budget_markdown
+
+    p = _study(tmp_path, 1, 1)
+    q = tmp_path / "tiny2.yaml"
+    q.write_text(
+        p.read_text().replace(
+            "b: {train: [encoder=deformable], minutes: 0.2}", "b: {train: [encoder=panorama], minutes: 0.5}"
+        )
+    )
+    text = budget_markdown([load_study(p), load_study(q)], tmp_path / "runs")
+    # tiny: a (0.1) + b (0.2); tiny2 shares a, adds its own b (0.5): 0.8 min in all
+    assert "| tiny | 2 | 0 | 2 | 0 | 0.0 |" in text and "| tiny2 | 2 | 0 | 1 | 0 | 0.0 |" in text
+    assert "about 0.0 h" in text and "| a | 0.1 | estimate | tiny, tiny2 |" in text
 
 
 def test_verdict_direction_and_threshold():

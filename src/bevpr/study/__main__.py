@@ -37,6 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--results", type=Path, default=Path("experiments/results"), help="where NAME.md/json/png go")
     ap.add_argument("--launcher", default=None, help="Hydra launcher for every run, e.g. submitit_slurm or slurm")
     ap.add_argument("--jobs", type=int, default=None, help="runs in flight at once (default 1; with --launcher 32)")
+    ap.add_argument("--budget", type=Path, default=None, help="write the budget table (Markdown) here; run nothing")
     ap.add_argument("--stop-on-failure", action="store_true", help="stop at the first failed run")
     return ap
 
@@ -55,6 +56,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     jobs = args.jobs or (32 if args.launcher else 1)
     cmd = " ".join(["python -m bevpr.study", *(argv if argv is not None else sys.argv[1:])])
+    if args.budget:
+        from bevpr.reporting.run_files import atomic_write_text
+        from bevpr.study.budget import budget_markdown
+
+        text = budget_markdown(studies, args.root, tuple(args.overrides), jobs)
+        atomic_write_text(args.budget, f"<!-- written by: {cmd} -->\n{text}\n")
+        print(text)
+        return 0
     if args.dry_run:
         seen, total = set(), 0.0
         for st in studies:

@@ -50,6 +50,7 @@ class Arm:
     kind: str
     overrides: tuple[str, ...]
     minutes: float
+    cost: str = "estimate"  # where ``minutes`` comes from: "measured (...)" or "estimate"
 
 
 @dataclass(frozen=True)
@@ -187,7 +188,8 @@ def load_study(name_or_path: str | Path, study_dir: Path = STUDY_DIR) -> Study:
         kind = a.get("kind", "train")
         if kind not in ARM_KINDS:
             raise StudyError(f"{_where(path, f'arms.{n}.kind')}: expected one of {ARM_KINDS}, got {kind!r}")
-        arms[n] = Arm(n, kind, _overrides(a.get("train"), _where(path, f"arms.{n}.train")), float(a.get("minutes", 10)))
+        ov = _overrides(a.get("train"), _where(path, f"arms.{n}.train"))
+        arms[n] = Arm(n, kind, ov, float(a.get("minutes", 10)), str(a.get("cost", "estimate")))
     evals = {}
     for n, e in (raw.get("evaluations") or {}).items():
         ov = _overrides(e.get("overrides"), _where(path, f"evaluations.{n}.overrides"))
@@ -236,7 +238,16 @@ def load_study(name_or_path: str | Path, study_dir: Path = STUDY_DIR) -> Study:
 
 
 def list_studies(study_dir: Path = STUDY_DIR) -> list[str]:
-    return sorted(p.stem for p in Path(study_dir).glob("*.yaml"))
+    """The study names, in their ``order`` (the issue's priority), then by name."""
+
+    def order(p: Path) -> tuple[float, str]:
+        try:
+            raw = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError:
+            raw = {}
+        return float(raw.get("order", 1e9)) if isinstance(raw, dict) else 1e9, p.stem
+
+    return [p.stem for p in sorted(Path(study_dir).glob("*.yaml"), key=order)]
 
 
 @dataclass

@@ -1,0 +1,55 @@
+"""The budget table of the studies (``python -m bevpr.study all --budget experiments/studies/budget.md``).
+
+Runs x minutes per run, per study and in total; a training two studies define identically (same arm name
+and overrides: the same run folder) is counted once, in the first study that needs it (studies in the order
+given). Minutes are the measured mean of finished runs when there are some (``study_run.json``), else the
+study file's per-arm figure, whose source is stated (``cost: measured (...)`` or an estimate).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from bevpr.study.runner import estimate_minutes, measured_minutes, run_status
+from bevpr.study.spec import Study, expand_runs
+
+
+def budget_markdown(studies: list[Study], root: Path, extra: tuple[str, ...] = (), jobs: int = 1) -> str:
+    seen: set[Path] = set()
+    arms: dict[tuple[str, float, str], list[str]] = {}
+    rows, total, total_est = [], 0.0, 0.0
+    for st in studies:
+        items = expand_runs(st, root, extra)
+        measured = measured_minutes(items)
+        new = [it for it in items if it.run_dir not in seen]
+        seen |= {it.run_dir for it in items}
+        mins = [(it, *estimate_minutes(it, measured)) for it in new if run_status(it) != "done"]
+        m_all = sum(m for _, m, _ in mins)
+        m_est = sum(m for it, m, real in mins if not real and (it.kind != "train" or not _measured_arm(st, it.arm)))
+        total += m_all
+        total_est += m_est
+        n_train = sum(it.kind != "evaluate" for it in items)
+        rows.append(
+            f"| {st.name} | {n_train} | {len(items) - n_train} | {sum(it.kind != 'evaluate' for it in new)} | "
+            f"{len(new) - sum(it.kind != 'evaluate' for it in new)} | {m_all / 60:.1f} | {m_est / 60:.1f} |"
+        )
+        for a in st.arms.values():
+            arms.setdefault((a.name, a.minutes, a.cost), []).append(st.name)
+    out = [
+        "| study | trainings (runs) | evaluations (runs) | new trainings | new evaluations | CPU-hours left (new runs) "
+        "| of which from estimates |",
+        "|---|---|---|---|---|---|---|",
+        *rows,
+        f"| **all** | | | | | **{total / 60:.1f}** | {total_est / 60:.1f} |",
+        "",
+        f"Sequential on one machine ({jobs} run at a time): about {total / 60 / max(1, jobs):.1f} h.",
+        "",
+        "| arm | minutes per run | source | studies |",
+        "|---|---|---|---|",
+    ]
+    out += [f"| {n} | {m:g} | {c} | {', '.join(s)} |" for (n, m, c), s in arms.items()]
+    return "\n".join(out)
+
+
+def _measured_arm(study: Study, arm: str) -> bool:
+    return study.arms[arm].cost.startswith("measured")
