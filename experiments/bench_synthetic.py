@@ -51,6 +51,7 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--full", action="store_true")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--root", default=None, help="--full: render into this cache root (kept) instead of a temp dir")
     args = ap.parse_args()
     d = OmegaConf.to_container(OmegaConf.load(CONF), resolve=False)
     d.update(root="/unused", rig=args.rig, seed=args.seed)
@@ -94,6 +95,7 @@ def main() -> None:
     )
     if args.full:
         with tempfile.TemporaryDirectory() as tmp:
+            tmp = args.root or tmp
             d["root"] = tmp
             c, t = cpu_all(), time.perf_counter()
             root = ensure_synthetic(d, args.sessions, args.regions, workers=args.workers)
