@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_dir
 from bevpr.data.format import read_dataset, read_dataset_manifest
 from bevpr.data.synthetic import cache as cache_mod
 from bevpr.data.synthetic import dataset_dir, dataset_key, ensure_synthetic, session_key, store, synthetic_config
-from bevpr.data.synthetic import generate as gen
+from bevpr.data.synthetic import workers as gen
 from bevpr.data.synthetic.generate import build_state, render_frame
 from bevpr.prepare import run_prepare
 
@@ -131,9 +131,9 @@ def test_lazy_rendering_of_requested_sessions_and_regions(tiny, monkeypatch):
     calls = []
     real = gen.render_units
 
-    def counting(cfg_, units, workers=1):
+    def counting(cfg_, units, workers=1, on_done=None):
         calls.append(sorted(units))
-        return real(cfg_, units, workers=1)
+        return real(cfg_, units, workers=1, on_done=on_done)
 
     monkeypatch.setattr(gen, "render_units", counting)
     view = ensure_synthetic(cfg.data, sessions=["db", "night", "rot2deg"], regions=["test"])
@@ -177,7 +177,7 @@ def test_interrupted_render_leaves_nothing_complete_and_races_render_once(tiny, 
     cfg, root = tiny
     world = root.parents[1]
 
-    def failing(cfg_, units, workers=1):
+    def failing(cfg_, units, workers=1, on_done=None):
         for d in units.values():
             (d / "images").mkdir(parents=True)
         raise KeyboardInterrupt
@@ -186,6 +186,8 @@ def test_interrupted_render_leaves_nothing_complete_and_races_render_once(tiny, 
     with pytest.raises(KeyboardInterrupt):
         ensure_synthetic(cfg.data, sessions=["fog"], regions=["val"])
     assert ("fog", "val") not in units_on_disk(root) and not list(world.rglob("*.tmp-*"))
+    dead = world / "sessions" / f"fog-{session_key(synthetic_config(cfg.data), 'fog')}" / ".val.tmp-1-dead"
+    (dead / "images").mkdir(parents=True)  # left by a killed run
     # a damaged unit (no COMPLETE marker) is rendered again; two racing callers render it once
     unit = next(world.glob("sessions/query-*/val"))
     (unit / "COMPLETE").unlink()
@@ -193,10 +195,10 @@ def test_interrupted_render_leaves_nothing_complete_and_races_render_once(tiny, 
     monkeypatch.undo()
     real, calls = gen.render_units, []
 
-    def slow(cfg_, units, workers=1):
+    def slow(cfg_, units, workers=1, on_done=None):
         calls.append(sorted(units))
         threading.Event().wait(0.5)  # the other caller arrives while this one renders
-        return real(cfg_, units, workers=1)
+        return real(cfg_, units, workers=1, on_done=on_done)
 
     monkeypatch.setattr(gen, "render_units", slow)
     out = []
@@ -206,4 +208,6 @@ def test_interrupted_render_leaves_nothing_complete_and_races_render_once(tiny, 
     for t in threads:
         t.join()
     assert calls == [[("query", "val")]] and len(set(out)) == 1 and store.is_complete(out[0])
+    monkeypatch.undo()
+    ensure_synthetic(cfg.data, sessions=["fog"], regions=["val"], workers=1)  # clears the dead run's temp dir
     assert (unit / "COMPLETE").is_file() and not list(world.rglob("*.tmp-*"))

@@ -46,7 +46,7 @@ FINGERPRINT_FILES = tuple(
     sorted(
         str(p.relative_to(_PKG))
         for p in (_PKG / "data" / "synthetic").glob("*.py")
-        if p.name not in ("__init__.py", "preview.py", "cache.py", "store.py")
+        if p.name not in ("__init__.py", "preview.py", "cache.py", "store.py", "workers.py")
     )
 ) + ("geometry/transforms.py", "data/format.py")
 

@@ -1,24 +1,19 @@
-"""Render the synthetic world: per-session state, one frame, and (session, region) units in parallel.
+"""Render the synthetic world: per-session state and one frame.
 
 :func:`build_state` builds the town, the rig and the requested sessions' plans and objects from a
-:func:`~bevpr.data.synthetic.cache.synthetic_config`; :func:`render_frame` renders one frame;
-:func:`render_units` writes whole (session, region) units, each into its own directory, with
-worker processes. Caching and the dataset roots are in :mod:`bevpr.data.synthetic.store`.
+:func:`~bevpr.data.synthetic.cache.synthetic_config`; :func:`render_frame` renders one frame. Whole
+(session, region) units are written by :mod:`bevpr.data.synthetic.workers`; caching and dataset
+roots are in :mod:`bevpr.data.synthetic.store`.
 """
 
 from __future__ import annotations
 
-import logging
-import multiprocessing as mp
-import os
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from bevpr.data.format import RigCalibration, SessionWriter, write_image, write_scan
+from bevpr.data.format import RigCalibration
 from bevpr.data.synthetic.faults import camera_time_offsets, perturbed_extrinsics
 from bevpr.data.synthetic.objects import Movers, merge_scenes, session_static_scene
 from bevpr.data.synthetic.render import Appearance, Textures, render_camera, render_lidar, shadow_raster
@@ -27,8 +22,6 @@ from bevpr.data.synthetic.scene import Scene
 from bevpr.data.synthetic.sessions import Trajectory, make_appearance, name_seed, plan_trajectory
 from bevpr.data.synthetic.world import Town, build_town
 from bevpr.geometry.transforms import make_se3, matrix_to_quat, rot_z, transform_points
-
-log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -133,102 +126,3 @@ def render_frame(state: WorldState, session: str, i: int) -> tuple[dict[str, np.
         },
     }
     return images, scan, rec
-
-
-# --------------------------------------------------------------------------------------------- workers
-_STATE: WorldState | None = None
-_OUT: dict[str, str] = {}
-
-
-def _init_worker(cfg: dict, names: list[str], out: dict[str, str]) -> None:
-    global _STATE, _OUT
-    if _STATE is None or _STATE.cfg != cfg or set(names) - set(_STATE.sessions):
-        _STATE = build_state(cfg, names)
-    _OUT = out
-
-
-def _work(task: tuple[str, str, list[int]]) -> list[dict]:
-    session, region, frames = task
-    assert _STATE is not None
-    sdir = Path(_OUT[f"{session}/{region}"])
-    recs = []
-    for i in frames:
-        images, scan, rec = render_frame(_STATE, session, i)
-        for c, img in images.items():
-            write_image(sdir / f"images/{c}/{i:06d}.png", img)
-        write_scan(sdir / f"scans/{i:06d}.npy", scan)
-        recs.append(rec)
-    return recs
-
-
-def _progress(total: int, desc: str):
-    import sys
-
-    from tqdm.auto import tqdm
-
-    interactive = sys.stderr.isatty()
-    return tqdm(total=total, desc=desc, unit="frame", dynamic_ncols=True, mininterval=0.5 if interactive else 15.0)
-
-
-def _cpu_s() -> float:
-    import resource
-
-    own = resource.getrusage(resource.RUSAGE_SELF)
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
-
-
-def render_units(
-    cfg: dict, units: dict[tuple[str, str], Path], workers: int = 1, chunk: int = 8
-) -> tuple[dict, WorldState]:
-    """Render each (session, region) of ``units`` into its directory (fresh; a complete session
-    directory of that region's frames afterwards). Returns (timing statistics, the world state)."""
-    global _STATE, _OUT
-    t0, c0 = time.perf_counter(), _cpu_s()
-    names = list(dict.fromkeys(n for n, _ in units))
-    state = build_state(cfg, names)
-    t_build = time.perf_counter() - t0
-    writers = {(n, r): SessionWriter(d.parent, d.name, state.rig) for (n, r), d in units.items()}
-    tasks = []
-    for n, r in units:
-        idx = state.sessions[n].frames_in(r).tolist()
-        tasks += [(n, r, idx[a : a + chunk]) for a in range(0, len(idx), chunk)]
-    total = sum(len(t[2]) for t in tasks)
-    out = {f"{n}/{r}": str(d) for (n, r), d in units.items()}
-    bar = _progress(total, "synthetic")
-    t1 = time.perf_counter()
-    _STATE, _OUT = state, out  # inherited by forked workers; spawned ones rebuild it
-    pool = None
-    if workers > 1 and len(tasks) > 1:
-        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        pool = mp.get_context(method).Pool(workers, initializer=_init_worker, initargs=(cfg, names, out))
-        results = pool.imap(_work, tasks)
-    else:
-        results = map(_work, tasks)
-    try:
-        for (n, r, _frames), recs in zip(tasks, results):
-            for rec in recs:
-                writers[(n, r)].add_frame(
-                    rec["frame_id"], rec["timestamp_us"], rec["position"], rec["quaternion"], rec["region"],
-                    images=None, has_scan=True, extras=rec["extras"],
-                )  # fmt: skip
-            bar.update(len(recs))
-    finally:
-        bar.close()
-        if pool is not None:
-            pool.close()
-            pool.join()
-        _STATE, _OUT = None, {}
-    t_render = time.perf_counter() - t1
-    for w in writers.values():
-        w.finalize()
-    stats = {
-        "frames": total,
-        "build_s": round(t_build, 2),
-        "render_s": round(t_render, 2),
-        "cpu_s": round(_cpu_s() - c0, 1),
-        "frames_per_s": round(total / max(t_render, 1e-9), 2),
-        "workers": workers,
-        "load_avg_1min": round(os.getloadavg()[0], 2),
-    }
-    return stats, state

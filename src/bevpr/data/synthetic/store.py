@@ -33,7 +33,7 @@ from bevpr.data.format import (
     read_session,
     write_dataset_manifest,
 )
-from bevpr.data.synthetic import generate as gen
+from bevpr.data.synthetic import workers as gen
 from bevpr.data.synthetic.cache import (
     dataset_key,
     plain,
@@ -103,14 +103,18 @@ def render_missing(data_cfg: Mapping, cfg: dict, units: dict[str, list[str]], wo
             ", ".join(f"{n}/{r}" for n, r in todo), workers,
         )  # fmt: skip
         tmps = {u: _tmp(d) for u, d in todo.items()}
-        for t in tmps.values():
-            t.parent.mkdir(parents=True, exist_ok=True)
+        for d in todo.values():  # we hold the unit's lock: any temp dir of it is a dead run's
+            for stale in d.parent.glob(f".{d.name}.tmp-*"):
+                shutil.rmtree(stale, ignore_errors=True)
+            d.parent.mkdir(parents=True, exist_ok=True)
+
+        def commit(n: str, r: str, ctx) -> None:  # as soon as a unit is complete
+            t = tmps[(n, r)]
+            atomic_write_text(t / "render.json", json.dumps(_unit_meta(cfg, ctx, r), indent=1))
+            _commit(t, todo[(n, r)])
+
         try:
-            stats, state = gen.render_units(cfg, tmps, workers=workers)
-            for (n, r), t in tmps.items():
-                ctx = state.sessions[n]
-                atomic_write_text(t / "render.json", json.dumps(_unit_meta(cfg, ctx, stats, r), indent=1))
-                _commit(t, todo[(n, r)])
+            stats = gen.render_units(cfg, tmps, workers=workers, on_done=commit)
         except BaseException:
             for t in tmps.values():
                 shutil.rmtree(t, ignore_errors=True)
@@ -119,7 +123,7 @@ def render_missing(data_cfg: Mapping, cfg: dict, units: dict[str, list[str]], wo
     return stats
 
 
-def _unit_meta(cfg: dict, ctx, stats: dict, region: str) -> dict:
+def _unit_meta(cfg: dict, ctx, region: str) -> dict:
     return {
         "session": ctx.name,
         "session_key": session_key(cfg, ctx.name),
@@ -128,7 +132,6 @@ def _unit_meta(cfg: dict, ctx, stats: dict, region: str) -> dict:
         "frames": int(len(ctx.frames_in(region))),
         "render_extrinsics": ctx.T_body_cam_render.tolist(),
         "camera_time_offsets_s": ctx.time_offsets.tolist(),
-        "batch_stats": stats,
         "machine": {"numpy": np.__version__, "python": platform.python_version(), "cpu": platform.processor()},
     }
 
@@ -169,7 +172,7 @@ def _write_view(data_cfg: Mapping, cfg: dict, units: dict[str, list[str]], view:
             frames={n: {r: meta_units[f"{n}/{r}"]["frames"] for r in rs} for n, rs in units.items()},
             render_extrinsics={n: meta_units[f"{n}/{rs[0]}"]["render_extrinsics"] for n, rs in units.items()},
             camera_time_offsets_s={n: meta_units[f"{n}/{rs[0]}"]["camera_time_offsets_s"] for n, rs in units.items()},
-            units={u: {k: m[k] for k in ("batch_stats", "machine")} for u, m in meta_units.items()},
+            machine={u: m["machine"] for u, m in meta_units.items()},
             complete=True,
         )
         with _locked(world / "locks" / f"view-{view.name}.lock"):
