@@ -6,8 +6,8 @@
 Renders (if needed) the val region of ``db`` and of every query session under ``data.world.sessions``
 (``query`` and the held-out conditions), then scores a naive descriptor per session: grayscale 12x24
 thumbnails of all views, concatenated in rig order, zero-mean, unit-norm, L2 nearest neighbour in the
-val-region ``db`` frames; R@1 at 2 m over the val queries with a db frame within 2 m, as k/n with a
-95% Wilson interval. With ``--ckpt``, also the checkpoint's val R@1 per session (``python -m
+val-region ``db`` frames; and a naive LiDAR descriptor (:func:`scan_context`). R@1 at 2 m over the val
+queries with a db frame within 2 m, as k/n with a 95% Wilson interval. With ``--ckpt``, also the checkpoint's val R@1 per session (``python -m
 bevpr.evaluate split=val``, one session at a time, on this world). The test region is never rendered
 or read here: the held-out settings were frozen from these numbers (docs/synthetic.md "Held-out
 conditions").
@@ -48,6 +48,36 @@ def thumbs(session, hw=(12, 24)) -> np.ndarray:
     return np.stack(out)
 
 
+def scan_context(session, bins=(16, 48), reach=32.0) -> np.ndarray:
+    """(N, R * A // 2) float32 naive LiDAR descriptors, rotation invariant: the maximum point height per
+    polar cell (R range bins to ``reach`` metres, A azimuth bins), then the magnitude of its Fourier
+    transform along azimuth (a yaw of the rig only shifts the azimuth axis), zero-mean, unit-norm."""
+    R, A = bins
+    out = []
+    for i in range(len(session)):
+        p = session.load_scan(i)
+        r = np.hypot(p[:, 0], p[:, 1])
+        keep = r < reach
+        ri = (r[keep] / reach * R).astype(int)
+        ai = ((np.arctan2(p[keep, 1], p[keep, 0]) + np.pi) / (2 * np.pi) * A).astype(int) % A
+        grid = np.zeros((R, A), np.float32)
+        np.maximum.at(grid, (ri, ai), np.clip(p[keep, 2], 0, 8))
+        d = np.abs(np.fft.rfft(grid, axis=1))[:, 1 : A // 2 + 1].ravel().astype(np.float32)
+        d -= d.mean()
+        out.append(d / max(float(np.linalg.norm(d)), 1e-6))
+    return np.stack(out)
+
+
+def recall_at_1(db, q, D_db, D_q, radius: float) -> dict:
+    """R@1 (k/n, Wilson 95%) of L2 nearest neighbours over queries with a db frame within ``radius``."""
+    has_pos = cKDTree(db.xy).query(q.xy)[0] <= radius
+    top1 = np.argmin(((D_q[:, None] - D_db[None]) ** 2).sum(-1), axis=1)
+    ok = (np.linalg.norm(q.xy - db.xy[top1], axis=1) <= radius) & has_pos
+    k, m = int(ok.sum()), int(has_pos.sum())
+    ci = binomtest(k, m).proportion_ci(0.95, method="wilson")
+    return {"k": k, "n": m, "R@1": round(k / m, 4), "wilson95": [round(ci.low, 4), round(ci.high, 4)]}
+
+
 def model_val(ckpt: str, data_cfg, session: str) -> dict:
     """Val R@1 (2 m) of a checkpoint with ``session`` as the only val query session, on this world."""
     import tempfile
@@ -82,18 +112,18 @@ def main() -> None:
     root = ensure_synthetic(d, sessions=["db", *queries], regions=["val"], workers=args.workers)
     sessions = read_dataset(root)
     db = sessions["db"]
-    D = thumbs(db)
-    tree = cKDTree(db.xy)
+    D_img, D_lidar = thumbs(db), scan_context(db)
     rows = {}
     for n in queries:
         q = sessions[n]
-        has_pos = tree.query(q.xy)[0] <= args.radius
-        top1 = np.argmin(((thumbs(q)[:, None] - D[None]) ** 2).sum(-1), axis=1)
-        ok = (np.linalg.norm(q.xy - db.xy[top1], axis=1) <= args.radius) & has_pos
-        k, m = int(ok.sum()), int(has_pos.sum())
-        ci = binomtest(k, m).proportion_ci(0.95, method="wilson")
-        rows[n] = {"k": k, "n": m, "R@1": round(k / m, 4), "wilson95": [round(ci.low, 4), round(ci.high, 4)]}
-        print(f"{n:10s} naive R@1 {k}/{m} = {100 * k / m:5.1f}%  [{100 * ci.low:.1f}, {100 * ci.high:.1f}]")
+        rows[n] = {
+            "naive_images": recall_at_1(db, q, D_img, thumbs(q), args.radius),
+            "naive_lidar": recall_at_1(db, q, D_lidar, scan_context(q), args.radius),
+        }
+        a, b = rows[n]["naive_images"], rows[n]["naive_lidar"]
+        print(
+            f"{n:10s} naive images R@1 {a['k']}/{a['n']} = {100 * a['R@1']:5.1f}%   lidar {b['k']}/{b['n']} = {100 * b['R@1']:5.1f}%"
+        )
     if args.ckpt:
         for n in queries:
             m = model_val(args.ckpt, d, n)
@@ -101,7 +131,7 @@ def main() -> None:
             print(f"{n:10s} model R@1 {m['R@1']:.3f} over {m['queries']} queries")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {
-        "what": "naive thumbnail R@1 at 2 m per query session, VAL region, db as database",
+        "what": "R@1 at 2 m per query session, VAL region, db as database: naive image thumbnails, naive LiDAR polar-height FFT",
         "command": "python experiments/heldout_val.py",
         "commit": commit,
         "world_key": json.loads((root / "dataset.json").read_text())["key"],
