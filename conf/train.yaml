@@ -20,6 +20,8 @@ defaults:
   - override hydra/launcher: basic      # hydra/launcher=submitit_slurm (or slurm) with the `slurm` extra
 
 seed: 0
+precision: auto       # bf16-mixed | 32-true | 16-mixed | auto: bf16-mixed where the CPU (AMX-BF16/AVX512-BF16) or
+                      # GPU has native bf16, else 32-true (GPU: 16-mixed); resolved at start, recorded in the checkpoint
 ckpt_path: null       # resume: `last` (newest last.ckpt of this run dir, else of outputs/train) or a path
 test_after_fit: true  # evaluate the best checkpoint (val/R@1) on the test split at the end
 

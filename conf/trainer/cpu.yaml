@@ -5,7 +5,7 @@ devices: 1
 max_epochs: 3                    # the default synthetic run (tiny backbone, deformable + DFT): ~9 min on 2 cores
 max_time: null                   # DD:HH:MM:SS cap on training (then the best checkpoint is tested); a cap makes the
                                  # result depend on machine speed, so the default trains a fixed number of epochs
-precision: 32-true
+precision: ${oc.select:precision,32-true}   # = the top-level `precision` (conf/train.yaml), resolved before the trainer is built; the model autocasts itself too
 log_every_n_steps: 5
 num_sanity_val_steps: 0
 check_val_every_n_epoch: 1

@@ -59,6 +59,9 @@ def run_training(cfg: DictConfig) -> dict:
 
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
+    from bevpr.models.precision import resolve_config_precision
+
+    resolve_config_precision(cfg)  # `auto` -> the machine's choice, logged; config, checkpoint and results record it
     (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     L.seed_everything(int(cfg.seed), workers=True)
 

@@ -230,7 +230,8 @@ class RecallCallback(Callback):
             if stage == "test":
                 self._write_csv(trainer, split, qs, db, nn, ddist, correct, revisit, yaw_err)
                 out = self._out_dir(trainer)
-                (out / "test_metrics.json").write_text(json.dumps(metrics, indent=1))
+                record = {"precision": getattr(getattr(pl_module, "model", None), "precision", "32-true"), **metrics}
+                (out / "test_metrics.json").write_text(json.dumps(record, indent=1))
 
     def _out_dir(self, trainer) -> Path:
         out = Path(self.output_dir or trainer.default_root_dir)

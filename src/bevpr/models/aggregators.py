@@ -4,6 +4,10 @@
 - :class:`DFTAggregator` / :class:`DFTHead`: 2D DFT magnitude of a polar BEV, centred low-frequency
   crop. The magnitude is exactly invariant to circular shifts along sectors (a yaw of the rig by a
   whole number of sectors), which is where the descriptor's rotation invariance comes from.
+
+All of them compute in fp32 with autocast off (``x.float()``), whatever the model's precision: the
+pooling powers, the channel reduction and the FFT are where bf16 rounding would cost invariance or
+retrieval accuracy, and they are a small share of the step.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from bevpr.models.layers import PolarConv2d
+from bevpr.models.precision import as_fp32, fp32
 
 
 class GeMAggregator(nn.Module):
@@ -24,7 +29,8 @@ class GeMAggregator(nn.Module):
         self.eps = eps
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x.clamp(min=self.eps).pow(self.p).mean(dim=(-2, -1)).pow(1.0 / self.p)
+        with fp32(x.device):
+            return as_fp32(x).clamp(min=self.eps).pow(self.p).mean(dim=(-2, -1)).pow(1.0 / self.p)
 
 
 class GeMHead(nn.Module):
@@ -40,7 +46,7 @@ class GeMHead(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.shape[1] != self.in_channels:
             raise ValueError(f"GeMHead expects {self.in_channels} channels, got input of shape {tuple(x.shape)}")
-        return F.normalize(self.pool(x), dim=1)
+        return F.normalize(self.pool(x), dim=1)  # pool returns fp32
 
 
 def dft_magnitude(x: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
@@ -70,7 +76,8 @@ class DFTAggregator(nn.Module):
             raise ValueError(
                 f"DFTAggregator(crop={self.crop}) needs a polar BEV of at least {self.crop}x{self.crop}, got {R}x{S}"
             )
-        mag = dft_magnitude(polar)
+        with fp32(polar.device):
+            mag = dft_magnitude(as_fp32(polar))
         r0, s0 = R // 2 - self.crop // 2, S // 2 - self.crop // 2
         desc = mag[..., r0 : r0 + self.crop, s0 : s0 + self.crop].flatten(1)
         return F.normalize(desc, dim=1) if self.normalize else desc
@@ -95,4 +102,5 @@ class DFTHead(nn.Module):
             raise ValueError(
                 f"DFTHead expects {self.in_channels} channels, got polar BEV of shape {tuple(polar.shape)}"
             )
-        return self.dft(self.reduce(polar))
+        with fp32(polar.device):
+            return self.dft(self.reduce(as_fp32(polar)))

@@ -3,12 +3,17 @@ aggregator, fusion, lidar; node ``model``)."""
 
 from __future__ import annotations
 
+import logging
+
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from bevpr.models.aggregators import DFTHead
 from bevpr.models.place_model import PlaceModel
+from bevpr.models.precision import resolve_precision
 from bevpr.models.yaw import YawHead
+
+log = logging.getLogger(__name__)
 
 
 class ConfigError(ValueError):
@@ -42,6 +47,10 @@ def build_place_model(cfg: DictConfig) -> PlaceModel:
             raise ConfigError(
                 "fusion=late concatenates descriptors of the panorama baseline and needs encoder=panorama"
             )
+    # a checkpoint without the key predates mixed precision: it was trained in fp32
+    precision, why = resolve_precision(cfg.get("precision", "32-true"), (cfg.get("trainer") or {}).get("accelerator"))
+    if cfg.get("precision") == "auto":
+        log.info("precision=%s (auto: %s)", precision, why)
     model_cfg = cfg.get("model", {})
     yaw_head = YawHead(float(model_cfg.get("yaw_temperature", 10.0))) if is_bev else None
     return PlaceModel(
@@ -52,4 +61,5 @@ def build_place_model(cfg: DictConfig) -> PlaceModel:
         yaw_head=yaw_head,
         num_rings=int(model_cfg.get("num_rings", 40)),
         num_sectors=int(model_cfg.get("num_sectors", 120)),
+        precision=precision,
     )

@@ -24,6 +24,7 @@ from torch import nn
 
 from bevpr.data import keys
 from bevpr.models.lidar.range_image import RangeImageEncoder
+from bevpr.models.precision import as_fp32
 
 
 def _points(batch: dict, who: str) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -182,7 +183,7 @@ class LateFusion(nn.Module):
             raise ValueError(
                 f"LateFusion expects a (B, {self.visual_dim}) panorama descriptor, got {tuple(descriptor.shape)}"
             )
-        visual = F.normalize(self.visual_proj(descriptor), dim=1)
-        lidar = F.normalize(self.lidar_descriptor(batch), dim=1)
+        visual = F.normalize(as_fp32(self.visual_proj(descriptor)), dim=1)  # fp32 descriptors at any precision
+        lidar = F.normalize(as_fp32(self.lidar_descriptor(batch)), dim=1)
         fused = torch.cat([visual, lidar], dim=1) / math.sqrt(2.0)  # unit norm: both halves are unit vectors
         return fused, {"visual": visual, "lidar": lidar}

@@ -13,6 +13,7 @@ from torch import nn
 
 from bevpr.data import keys
 from bevpr.geometry.polar import cartesian_to_polar
+from bevpr.models.precision import as_fp32, autocast, autocast_dtype, fp32
 from bevpr.models.yaw import YawHead
 
 
@@ -22,6 +23,10 @@ class PlaceModel(nn.Module):
     ``forward(batch)`` returns a dict with ``descriptor`` (B, D), L2-normalized; for BEV encoders
     ``polar_bev`` (B, C, R, S), the (fused) polar BEV before the aggregator's channel reduction, which the
     yaw head correlates; ``branch_descriptors`` {name: (B, D_b)} when the fusion has branches.
+
+    ``precision`` (``32-true`` | ``bf16-mixed`` | ``16-mixed``, see :mod:`bevpr.models.precision`): the
+    forward runs under that autocast, with geometry, polar resampling and the aggregators in fp32; the
+    descriptor and the polar BEV are always fp32.
     """
 
     def __init__(
@@ -33,8 +38,11 @@ class PlaceModel(nn.Module):
         yaw_head: YawHead | None = None,
         num_rings: int = 40,
         num_sectors: int = 120,
+        precision: str = "32-true",
     ):
         super().__init__()
+        autocast_dtype(precision)  # validates
+        self.precision = precision
         self.backbone = backbone
         self.encoder = encoder
         self.aggregator = aggregator
@@ -62,10 +70,20 @@ class PlaceModel(nn.Module):
         return self.encoder(self.image_features(batch[keys.IMAGES]), batch)
 
     def polar(self, batch: dict) -> torch.Tensor:
-        """Visual polar BEV (B, C, R, S) before fusion."""
-        return cartesian_to_polar(self.bev(batch), self.num_rings, self.num_sectors)
+        """Visual polar BEV (B, C, R, S) before fusion; resampled in fp32 (exact polar coordinates)."""
+        bev = self.bev(batch)
+        with fp32(bev.device):
+            return cartesian_to_polar(as_fp32(bev), self.num_rings, self.num_sectors)
 
     def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+        with autocast(self.precision, next(self.parameters()).device):
+            out = self._forward(batch)
+        out["descriptor"] = as_fp32(out["descriptor"])  # what FAISS and the losses get
+        if "branch_descriptors" in out:
+            out["branch_descriptors"] = {k: as_fp32(v) for k, v in out["branch_descriptors"].items()}
+        return out
+
+    def _forward(self, batch: dict) -> dict[str, torch.Tensor]:
         out: dict = {}
         if not self.is_bev:
             fmap = self.encoder(self.backbone(batch[keys.PANORAMA]), batch)

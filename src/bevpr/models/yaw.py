@@ -13,6 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from bevpr.models.precision import as_fp32, fp32
+
 
 def phase_correlation(query: torch.Tensor, reference: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Phase correlation of polar BEVs (B, C, R, S) -> (B, S) real scores, peak 1 for an exact shift.
@@ -22,11 +24,14 @@ def phase_correlation(query: torch.Tensor, reference: torch.Tensor, eps: float =
     """
     if query.shape != reference.shape:
         raise ValueError(f"phase_correlation: shapes differ, {tuple(query.shape)} vs {tuple(reference.shape)}")
-    q = torch.fft.fft(query.float(), dim=-1)
-    r = torch.fft.fft(reference.float(), dim=-1)
-    cross = (torch.conj(q) * r).sum(dim=(1, 2))  # (B, S)
-    cross = cross / (cross.abs() + eps)
-    return torch.fft.ifft(cross, dim=-1).real
+    with fp32(query.device):  # fp32 whatever the model's precision (the yaw's softmax too)
+        S = query.shape[-1]
+        # real input: the half spectrum (rfft) carries everything; irfft restores the S real scores
+        q = torch.fft.rfft(as_fp32(query), dim=-1)
+        r = torch.fft.rfft(as_fp32(reference), dim=-1)
+        cross = (torch.conj(q) * r).sum(dim=(1, 2))  # (B, S // 2 + 1)
+        cross = cross / (cross.abs() + eps)
+        return torch.fft.irfft(cross, n=S, dim=-1)
 
 
 def _signed_bins(k: torch.Tensor, num_sectors: int) -> torch.Tensor:
@@ -74,8 +79,8 @@ class YawHead(nn.Module):
         self.temperature = nn.Parameter(torch.tensor(float(init_temperature)))
 
     def forward(self, query_polar: torch.Tensor, reference_polar: torch.Tensor) -> torch.Tensor:
-        """(B, C, R, S) x 2 -> logits (B, S)."""
-        return self.temperature * phase_correlation(query_polar, reference_polar)
+        """(B, C, R, S) x 2 -> logits (B, S), fp32."""
+        return self.temperature.float() * phase_correlation(query_polar, reference_polar)
 
     def loss(
         self, query_polar: torch.Tensor, reference_polar: torch.Tensor, relative_yaw: torch.Tensor

@@ -17,6 +17,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from bevpr.data import keys
+from bevpr.models.precision import as_fp32, fp32, resolve_config_precision
 from bevpr.training.losses import triplet_margin_loss, yaw_cross_entropy
 from bevpr.training.mining import batch_hard, pair_masks
 
@@ -47,6 +48,8 @@ class PlaceRecognitionModule(L.LightningModule):
         super().__init__()
         if isinstance(cfg, DictConfig):
             cfg = OmegaConf.to_container(cfg, resolve=True)
+        if cfg.get("precision") == "auto":  # recorded resolved: the checkpoint names the numerics it was trained in
+            resolve_config_precision(cfg)
         self.save_hyperparameters({"cfg": cfg})
         from bevpr.models.build import build_place_model
 
@@ -64,7 +67,12 @@ class PlaceRecognitionModule(L.LightningModule):
         return self.model(batch)
 
     def compute_loss(self, batch: dict, out: dict) -> dict[str, torch.Tensor]:
-        desc = out["descriptor"]
+        """Mining, triplet and yaw losses, always in fp32 with autocast off (whatever ``precision``)."""
+        with fp32(out["descriptor"].device):
+            return self._compute_loss(batch, out)
+
+    def _compute_loss(self, batch: dict, out: dict) -> dict[str, torch.Tensor]:
+        desc = as_fp32(out["descriptor"])
         dist = pairwise_l2(desc)
         pos, neg = pair_masks(batch[keys.POSITION], self.positive_radius, self.negative_radius)
         mined = batch_hard(dist, pos, neg)

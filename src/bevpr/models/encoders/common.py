@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from bevpr.data import keys
 from bevpr.geometry.camera import project_points
 from bevpr.geometry.polar import cartesian_cell_centres
+from bevpr.models.precision import fp32
 
 PROJECT_CHUNK = 1 << 18  # (view, point) pairs projected at once; bounds temporary memory only
 
@@ -60,8 +61,16 @@ def project_to_views(
     """Project (N, 3) body points into every view; mask by ``image_valid``.
 
     Returns uv (B, V, N, 2) pixels of the images as given, and valid (B, V, N) bool: in front of the
-    camera (depth > eps), inside the image and the view present.
+    camera (depth > eps), inside the image and the view present. Always at least fp32, autocast off
+    (a bf16 projection would move a point by up to a few pixels); ``dtype`` may raise it to fp64.
     """
+    if dtype not in (torch.float32, torch.float64):
+        dtype = torch.float32
+    with fp32(points.device):
+        return _project_to_views(points, batch, image_hw, dtype)
+
+
+def _project_to_views(points, batch, image_hw, dtype):
     K = batch[keys.INTRINSICS].to(dtype)
     T = batch[keys.T_BODY_CAM].to(dtype)
     points = points.to(dtype)

@@ -31,6 +31,7 @@ from bevpr.models.encoders.common import (
     view_average_plan,
 )
 from bevpr.models.ops.deformable_attention import multi_scale_deformable_attention
+from bevpr.models.precision import as_fp32, fp32
 
 
 def _direction_bias(heads: int, groups: int, points: int) -> torch.Tensor:
@@ -80,14 +81,16 @@ class SpatialCrossAttention(nn.Module):
         R, L, _ = q_sel.shape
         H, A, P = self.heads, self.anchors, self.points
         h, w = views.feat_hw
-        offsets = self.sampling_offsets(q_sel).view(R, L, H, A, P, 2)
-        scale = offsets.new_tensor([1.0 / w, 1.0 / h])
-        # in place on the Linear outputs (their backward does not need them): fewer full-size temporaries
-        loc = offsets.mul_(scale).add_(views.ref[:, :, None, :, None, :])  # (R, L, H, A, P, 2)
-        logits = self.attention_weights(q_sel).view(R, L, H, A, P)
-        mask = views.anchor_valid[:, :, None, :, None].expand(R, L, 1, A, P)
-        logits = logits.masked_fill_(~mask, torch.finfo(logits.dtype).min)
-        weights = logits.view(R, L, H, A * P).softmax(-1) * mask.reshape(R, L, 1, A * P).to(logits.dtype)
+        with fp32(q_sel.device):  # sampling locations and the softmax in fp32 whatever the precision
+            q32 = as_fp32(q_sel)
+            offsets = self.sampling_offsets(q32).view(R, L, H, A, P, 2)
+            scale = offsets.new_tensor([1.0 / w, 1.0 / h])
+            # in place on the Linear outputs (their backward does not need them): fewer full-size temporaries
+            loc = offsets.mul_(scale).add_(views.ref[:, :, None, :, None, :])  # (R, L, H, A, P, 2)
+            logits = self.attention_weights(q32).view(R, L, H, A, P)
+            mask = views.anchor_valid[:, :, None, :, None].expand(R, L, 1, A, P)
+            logits = logits.masked_fill_(~mask, torch.finfo(logits.dtype).min)
+            weights = logits.view(R, L, H, A * P).softmax(-1) * mask.reshape(R, L, 1, A * P).to(logits.dtype)
         return loc.view(R, L, H, A * P, 2), weights
 
     def forward(self, query_pos: torch.Tensor, value: torch.Tensor, views: _Views) -> torch.Tensor:
@@ -129,9 +132,11 @@ class BEVSelfAttention(nn.Module):
         B, Q, C = query.shape
         H, P, S = self.heads, self.points, self.grid_size
         value = self.value_proj(query).view(B, Q, H, C // H)
-        offsets = self.sampling_offsets(query_pos).view(B, Q, H, 1, P, 2) / S
-        loc = self.ref[None, :, None, None, None, :] + offsets
-        weights = self.attention_weights(query_pos).view(B, Q, H, P).softmax(-1).view(B, Q, H, 1, P)
+        with fp32(query.device):  # sampling locations and the softmax in fp32 whatever the precision
+            qp = as_fp32(query_pos)
+            offsets = self.sampling_offsets(qp).view(B, Q, H, 1, P, 2) / S
+            loc = self.ref[None, :, None, None, None, :] + offsets
+            weights = self.attention_weights(qp).view(B, Q, H, P).softmax(-1).view(B, Q, H, 1, P)
         return self.output_proj(multi_scale_deformable_attention(value, [(S, S)], loc, weights))
 
 

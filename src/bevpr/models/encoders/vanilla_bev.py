@@ -24,6 +24,7 @@ from bevpr.models.encoders.common import (
     rebatch_visible,
     view_average_plan,
 )
+from bevpr.models.precision import as_fp32, fp32
 
 
 class VanillaBEVEncoder(nn.Module):
@@ -91,9 +92,13 @@ class VanillaBEVEncoder(nn.Module):
         Returns:
             (B, C, N_z, X, Y): per voxel the mean of the features over the views that see it (0
             where none does). Only visible voxels are sampled (per-view gathering, vectorized), so
-            memory holds one volume plus the visible samples, never V volumes.
+            memory holds one volume plus the visible samples, never V volumes. fp32, autocast off.
         """
         image_hw = check_bev_inputs(features, batch)
+        with fp32(features.device):  # projection and bilinear sampling in fp32 whatever the precision
+            return self._sample_volume(as_fp32(features), batch, image_hw)
+
+    def _sample_volume(self, features, batch, image_hw) -> torch.Tensor:
         B, V, C, h, w = features.shape
         N = self.voxels.shape[0]
         uv, valid = project_to_views(self.voxels, batch, image_hw, features.dtype)  # (B,V,N,2), (B,V,N)

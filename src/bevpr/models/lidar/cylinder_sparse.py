@@ -28,6 +28,7 @@ from torch import nn
 
 from bevpr.models.lidar.cylindrical import POINT_FEATURES, cylindrical_point_features, make_grid
 from bevpr.models.lidar.polar_pillars import polar_block
+from bevpr.models.precision import as_fp32, fp32
 
 SPCONV_MISSING = (
     "lidar=cylinder_sparse needs spconv 2.x, which is not installed. Install it with "
@@ -209,8 +210,8 @@ class CylinderSparseEncoder(nn.Module):
         if features.shape[0] == 0:  # every scan of the batch empty: an empty LiDAR BEV
             dense = features.new_zeros(B, self.sparse_channels, self.out_heights, R, S)
         else:
-            x = self._spconv.SparseConvTensor(features, indices, shape, B)
-            with _single_thread_on_cpu(features.device):
+            x = self._spconv.SparseConvTensor(as_fp32(features), indices, shape, B)
+            with _single_thread_on_cpu(features.device), fp32(features.device):  # spconv has no bf16 kernels
                 y = self.sparse(x)
             dense = _to_dense(y.features, y.indices, y.spatial_shape, B)  # (B, C, H/2, R, S + 2p)
             dense = dense[..., p : p + S]

@@ -25,6 +25,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from bevpr.models.precision import as_fp32
+
 _PAD = 2  # zero border of the value maps in the embedding-bag formulation
 _CHUNK_POINTS = 1 << 17  # sampling points per embedding-bag call (bounds temporary memory, not results)
 
@@ -74,14 +76,16 @@ def multi_scale_deformable_attention(
     Dispatch (same result): when autograd records (training), the ``grid_sample`` formulation,
     whose backward is about 1.4x faster on CPU than the embedding bag's sort-based one; otherwise
     (inference) the embedding-bag formulation, about 2x faster and without the per-point sample tensor.
+    Computed in fp32 with autocast off (the inputs are cast), also inside a bf16-mixed model.
     """
     if torch.is_grad_enabled() and (
         value.requires_grad or sampling_locations.requires_grad or attention_weights.requires_grad
     ):
-        return multi_scale_deformable_attention_grid_sample(
-            value, spatial_shapes, sampling_locations, attention_weights
-        )
-    return multi_scale_deformable_attention_embedding_bag(value, spatial_shapes, sampling_locations, attention_weights)
+        impl = multi_scale_deformable_attention_grid_sample
+    else:
+        impl = multi_scale_deformable_attention_embedding_bag
+    with torch.autocast(value.device.type, enabled=False):  # sampling in fp32 whatever the model's precision
+        return impl(as_fp32(value), spatial_shapes, as_fp32(sampling_locations), as_fp32(attention_weights))
 
 
 def multi_scale_deformable_attention_embedding_bag(
