@@ -1,5 +1,7 @@
-"""DFT/GeM aggregators and the phase-correlation yaw head: exact properties."""
+"""DFT/GeM aggregators and the phase-correlation yaw head: exact properties, in fp32 and inside a
+bf16-mixed autocast (the model's ``precision=bf16-mixed``: inputs arrive in bf16, these stay exact)."""
 
+import contextlib
 import math
 
 import pytest
@@ -8,20 +10,29 @@ import torch
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.models.aggregators import DFTAggregator, DFTHead, GeMAggregator, GeMHead
 from bevpr.models.layers import PolarConv2d
-from bevpr.models.yaw import YawHead, estimate_yaw, phase_correlation, yaw_bins
+from bevpr.models.yaw import YawHead, estimate_yaw, phase_correlation, phase_correlation_pairs, yaw_bins
+
+# (autocast context, input dtype): fp32, and bf16 inputs inside a CPU bf16 autocast
+PRECISIONS = [
+    pytest.param((contextlib.nullcontext, torch.float32), id="32-true"),
+    pytest.param((lambda: torch.autocast("cpu", dtype=torch.bfloat16), torch.bfloat16), id="bf16-mixed"),
+]
 
 
-def test_dft_invariant_to_sector_shifts_but_discriminative():
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_dft_invariant_to_sector_shifts_but_discriminative(precision):
+    amp, dtype = precision
     torch.manual_seed(0)
-    x = torch.randn(2, 3, 40, 120)
+    x = torch.randn(2, 3, 40, 120).to(dtype)
     agg = DFTAggregator(crop=16)
-    d = agg(x)
-    assert d.shape == (2, 3 * 256)
-    torch.testing.assert_close(d.norm(dim=1), torch.ones(2))
-    for k in (1, 7, 60, 119):
-        rel = (agg(torch.roll(x, k, dims=-1)) - d).norm() / d.norm()
-        assert rel < 1e-5
-    assert (agg(torch.randn(2, 3, 40, 120)) - d).norm() / d.norm() > 0.1
+    with amp():
+        d = agg(x)
+        assert d.shape == (2, 3 * 256) and d.dtype == torch.float32
+        torch.testing.assert_close(d.norm(dim=1), torch.ones(2))
+        for k in (1, 7, 60, 119):
+            rel = (agg(torch.roll(x, k, dims=-1)) - d).norm() / d.norm()
+            assert rel < 1e-5
+        assert (agg(torch.randn(2, 3, 40, 120).to(dtype)) - d).norm() / d.norm() > 0.1
     # a shift along rings is not a symmetry of the scene: the magnitude is still invariant to it
     # (circular), which is why the crop keeps low radial frequencies; check the crop is centred on DC
     const = torch.ones(1, 1, 40, 120)
@@ -29,13 +40,16 @@ def test_dft_invariant_to_sector_shifts_but_discriminative():
     assert mag[8, 8] > 0 and mag.sum() == pytest.approx(mag[8, 8].item(), rel=1e-4)
 
 
-def test_dft_head_circular_conv_keeps_invariance():
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_dft_head_circular_conv_keeps_invariance(precision):
+    amp, dtype = precision
     torch.manual_seed(1)
     head = DFTHead(in_channels=8)
-    x = torch.randn(2, 8, 40, 120)
-    d = head(x)
-    assert d.shape == (2, 256) and head.out_dim == 256
-    assert ((head(torch.roll(x, 33, dims=-1)) - d).norm() / d.norm()) < 1e-5
+    x = torch.randn(2, 8, 40, 120).to(dtype)
+    with amp():  # the channel reduction runs in fp32 even under autocast: invariance stays exact
+        d = head(x)
+        assert d.shape == (2, 256) and head.out_dim == 256 and d.dtype == torch.float32
+        assert ((head(torch.roll(x, 33, dims=-1)) - d).norm() / d.norm()) < 1e-5
     with pytest.raises(ValueError, match="expects 8 channels"):
         head(torch.randn(1, 4, 40, 120))
 
@@ -55,17 +69,23 @@ def test_gem():
     torch.testing.assert_close(g.norm(dim=1), torch.ones(2))
 
 
+@pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("k", [0, 5, 30, 59, 60, 61, 119])
-def test_phase_correlation_recovers_shift_with_design_sign(k):
+def test_phase_correlation_recovers_shift_with_design_sign(k, precision):
+    amp, dtype = precision
     torch.manual_seed(3)
     S = 120
-    ref = torch.randn(2, 4, 10, S)
+    ref = torch.randn(2, 4, 10, S).to(dtype)
     query = torch.roll(ref, shifts=-k, dims=-1)  # query[..., s] = ref[..., s + k]
     assert torch.equal(query[..., 0], ref[..., k % S])
-    corr = phase_correlation(query, ref)
+    with amp():
+        corr = phase_correlation(query, ref)
+        yaw = estimate_yaw(query, ref)
+        pairs = phase_correlation_pairs(torch.cat([query, ref]), torch.tensor([0, 1]), torch.tensor([2, 3]))
+    assert corr.dtype == torch.float32
+    torch.testing.assert_close(pairs, corr, atol=1e-6, rtol=0)  # the training path: one FFT per BEV
     assert corr.argmax(dim=-1).tolist() == [k, k]
     assert corr.max().item() == pytest.approx(1.0, abs=1e-5)
-    yaw = estimate_yaw(query, ref)
     expected = math.remainder(k * 2 * math.pi / S, 2 * math.pi)
     if k == 60:
         expected = math.pi  # (-pi, pi]

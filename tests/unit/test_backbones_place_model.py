@@ -68,3 +68,17 @@ def test_build_refuses_panorama_with_dft():
     assert isinstance(m.aggregator, GeMHead) and m.yaw_head is None
     with pytest.raises(ConfigError, match="aggregator=dft needs a polar BEV"):
         build_place_model(_cfg(PANO, DFT))
+
+
+def test_pretrained_true_loads_from_the_local_torch_cache(tmp_path, monkeypatch):
+    """backbone.pretrained=true never downloads: torchvision's file in $TORCH_HOME/hub/checkpoints is used."""
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path))
+    weights = torchvision.models.ResNet18_Weights.DEFAULT
+    cache = tmp_path / "hub" / "checkpoints"
+    cache.mkdir(parents=True)
+    fake = torchvision.models.resnet18(weights=None)  # a "cached" state dict with known values
+    with torch.no_grad():
+        fake.layer3[0].conv1.weight.fill_(0.125)
+    torch.save(fake.state_dict(), cache / weights.url.rsplit("/", 1)[-1])
+    bb = ImageBackbone("resnet18", out_stage=3, pretrained=True)
+    assert torch.all(bb.stages[2][0].conv1.weight == 0.125)

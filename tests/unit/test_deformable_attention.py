@@ -161,3 +161,16 @@ def test_chunked_embedding_bag_equals_one_call(monkeypatch):
     monkeypatch.setattr(msda_module, "_CHUNK_POINTS", 20)  # chunks of 2 queries
     chunked = multi_scale_deformable_attention_embedding_bag(value, SHAPES, loc, weights)
     torch.testing.assert_close(chunked, whole, atol=1e-6, rtol=1e-6)
+
+
+@pytest.mark.parametrize("grad", [False, True], ids=["inference", "training"])
+def test_dispatch_inside_bf16_autocast_equals_reference_loop(grad):
+    """precision=bf16-mixed: the value arrives in bf16 (from a bf16 linear); locations and weights are
+    fp32. The sampling runs in fp32, so it equals the reference on the same (bf16-rounded) values."""
+    value, loc, weights = _inputs(dtype=torch.float32)
+    value = value.to(torch.bfloat16).requires_grad_(grad)
+    with torch.autocast("cpu", dtype=torch.bfloat16), torch.set_grad_enabled(grad):
+        out = multi_scale_deformable_attention(value, SHAPES, loc, weights)
+    assert out.dtype == torch.float32
+    slow = _reference(value.detach().double(), SHAPES, loc.double(), weights.double())
+    torch.testing.assert_close(out.double(), slow, rtol=1e-6, atol=1e-6)

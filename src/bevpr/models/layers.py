@@ -14,11 +14,11 @@ class PolarConv2d(nn.Conv2d):
     """
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, bias: bool = True):
-        super().__init__(in_channels, out_channels, kernel_size, padding=0, bias=bias)
+        # zero padding along rings inside the convolution; only the circular sector padding is a copy
+        super().__init__(in_channels, out_channels, kernel_size, padding=(kernel_size // 2, 0), bias=bias)
         self.pad = kernel_size // 2
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.pad:
             x = F.pad(x, (self.pad, self.pad, 0, 0), mode="circular")
-            x = F.pad(x, (0, 0, self.pad, self.pad))
         return super().forward(x)

@@ -34,6 +34,25 @@ def phase_correlation(query: torch.Tensor, reference: torch.Tensor, eps: float =
         return torch.fft.irfft(cross, n=S, dim=-1)
 
 
+def phase_correlation_pairs(
+    polar: torch.Tensor, query: torch.Tensor, reference: torch.Tensor, eps: float = 1e-8
+) -> torch.Tensor:
+    """:func:`phase_correlation` of pairs (polar[query[k]], polar[reference[k]]) of one batch, (K, S).
+
+    Same result as ``phase_correlation(polar[query], polar[reference])``, but the sector spectrum of
+    each BEV is computed once and the pairs index the (half-size) spectra: a training batch of
+    positives pairs every BEV with another, so this halves the FFTs and drops two full-size gathers
+    (and their scatter in backward).
+    """
+    with fp32(polar.device):
+        S = polar.shape[-1]
+        spec = torch.fft.rfft(as_fp32(polar), dim=-1)  # (B, C, R, S // 2 + 1)
+        q = spec if torch.equal(query, torch.arange(len(polar), device=query.device)) else spec[query]
+        cross = (torch.conj(q) * spec[reference]).sum(dim=(1, 2))
+        cross = cross / (cross.abs() + eps)
+        return torch.fft.irfft(cross, n=S, dim=-1)
+
+
 def _signed_bins(k: torch.Tensor, num_sectors: int) -> torch.Tensor:
     """Bin indices in [0, S) -> signed shifts in (-S/2, S/2]."""
     return torch.where(k > num_sectors / 2, k - num_sectors, k)
@@ -81,6 +100,10 @@ class YawHead(nn.Module):
     def forward(self, query_polar: torch.Tensor, reference_polar: torch.Tensor) -> torch.Tensor:
         """(B, C, R, S) x 2 -> logits (B, S), fp32."""
         return self.temperature.float() * phase_correlation(query_polar, reference_polar)
+
+    def pair_logits(self, polar: torch.Tensor, query: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """Logits (K, S) of pairs of one batch of polar BEVs (B, C, R, S): see :func:`phase_correlation_pairs`."""
+        return self.temperature.float() * phase_correlation_pairs(polar, query, reference)
 
     def loss(
         self, query_polar: torch.Tensor, reference_polar: torch.Tensor, relative_yaw: torch.Tensor

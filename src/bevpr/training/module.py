@@ -88,9 +88,8 @@ class PlaceRecognitionModule(L.LightningModule):
             if has_pos.any():
                 a = torch.nonzero(has_pos).squeeze(1)
                 p = mined.positive[a]
-                polar = out["polar_bev"]
                 rel = wrap_to_pi(batch[keys.YAW][a] - batch[keys.YAW][p])  # query (anchor) vs reference
-                logits = head(polar[a], polar[p])
+                logits = head.pair_logits(out["polar_bev"], a, p)  # = head(polar[a], polar[p]), one FFT per BEV
                 from bevpr.models.yaw import yaw_bins
 
                 yaw_loss = yaw_cross_entropy(logits, yaw_bins(rel, logits.shape[-1]))
