@@ -161,7 +161,10 @@ def _place_model(kind: str) -> PlaceModel:
         enc = VanillaBEVEncoder(C, C, bev_range=32.0, z_range=[0.0, 8.0], grid_size=16, num_heights=4)
     else:
         enc = DeformableBEVEncoder(C, C, bev_range=32.0, z_range=[0.0, 8.0], grid_size=16, num_anchors=4)
-    model = PlaceModel(ImageBackbone("tiny", out_channels=C), enc, DFTHead(C), yaw_head=YawHead()).eval()
+    model = PlaceModel(
+        ImageBackbone("tiny", out_channels=C), enc, DFTHead(C), yaw_head=YawHead(), num_rings=40, num_sectors=120
+    )
+    model = model.eval()
     with torch.no_grad():  # non-trivial offsets and attention (the init has zero weights there)
         for p in enc.parameters():
             p.add_(0.05 * torch.randn_like(p))
