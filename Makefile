@@ -4,6 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
+STEP_ARGS ?=
 
 .PHONY: install test test-all train bench lint format tensorboard clean
 
@@ -24,8 +25,10 @@ test-all: $(STAMP)
 train: $(STAMP)
 	$(BIN)/python -m bevpr.train $(ARGS)
 
-bench: $(STAMP)
-	$(BIN)/python experiments/bench_bev.py $(ARGS)
+bench: $(STAMP)   # per-stage fp32 vs bf16 (synthetic, NCLT), map-building places/s, training step per encoder
+	$(BIN)/python experiments/bench_bev.py --out experiments/results/bench_bev_precision.json $(ARGS)
+	$(BIN)/python experiments/bench_train_step.py --models deformable vanilla deformable+lidar vanilla+lidar \
+		--out experiments/results/train_step.json $(STEP_ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests experiments

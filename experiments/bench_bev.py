@@ -14,9 +14,15 @@ Settings: ``nclt`` (the paper's: 5 cameras 224x384, ResNet-50 truncated after la
 layer2 at stride 8, 100x100 BEV over +-70 m, 20 heights / anchors, batch 1) and ``synthetic`` (the
 defaults of conf/encoder/*.yaml on data=synthetic: 4 cameras 96x192, ResNet-18). ``train_batch`` also
 times the deformable encoder on a 16-place synthetic training batch, with and without per-view
-rebatching (the issue's naive measurement). Ratios are computed from numbers of the same run.
+rebatching (the issue's naive measurement). ``map`` times map building with the default CPU model
+(tiny backbone, batches of 32 places): places per second. Every stage is timed in each of
+``--precisions`` (default fp32 and bf16-mixed, autocast as the model's ``precision`` does), all
+interleaved in one process; the deformable/vanilla ratios and the peak memory use the precision that
+``precision=auto`` picks on this machine. Ratios are computed from numbers of the same run. The
+whole training step per encoder is benchmarked by ``experiments/bench_train_step.py``.
 
-Usage: python experiments/bench_bev.py [--quick] [--settings nclt synthetic train_batch] [--out FILE]
+Usage: python experiments/bench_bev.py [--quick] [--settings nclt synthetic map train_batch]
+       [--precisions 32-true bf16-mixed] [--out FILE]
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import statistics
 import sys
@@ -40,6 +47,7 @@ from bevpr.models.aggregators import DFTHead
 from bevpr.models.backbones import ImageBackbone
 from bevpr.models.encoders.deformable_bev import DeformableBEVEncoder
 from bevpr.models.encoders.vanilla_bev import VanillaBEVEncoder
+from bevpr.models.precision import autocast, resolve_precision
 
 ROOT = Path(__file__).resolve().parents[1]
 R_FRONT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera looking along body +x
@@ -143,54 +151,77 @@ class Pipeline:
         return self.aggregate(self.encoder(self.features(batch["images"]), batch))
 
 
+PRECISIONS: list[str] = ["32-true", "bf16-mixed"]  # set by --precisions
+DEFAULT_PRECISION = resolve_precision("auto", "cpu")[0]  # what precision=auto picks on this machine
+
+
 def bench_setting(name, backbone, encoders: dict, batch, head_channels, warmup, repeats, memory=True) -> dict:
-    out = {"encoders": {}}
+    """Per stage, encoder and precision (interleaved); ratios at the default precision and bf16/fp32."""
+    out = {"encoders": {}, "default_precision": DEFAULT_PRECISION}
     head = DFTHead(head_channels, reduced_channels=1, crop=16)
     pipes = {n: Pipeline(backbone, e, head) for n, e in encoders.items()}
+    first = next(iter(pipes))
     with torch.inference_mode():
         backbone.eval()
-        feats = pipes[next(iter(pipes))].features(batch["images"])
-        bevs = {n: e(feats, batch) for n, e in encoders.items()}
-        fns = {"features": lambda: pipes[next(iter(pipes))].features(batch["images"])}
-        for n, e in encoders.items():
-            fns[f"bev/{n}"] = lambda e=e: e(feats, batch)
-            fns[f"aggregation/{n}"] = lambda p=pipes[n], b=bevs[n]: p.aggregate(b)
-            fns[f"total/{n}"] = lambda p=pipes[n]: p.total(batch)
+        fns, feats, bevs = {}, {}, {}
+        for p in PRECISIONS:
+            with autocast(p, "cpu"):
+                feats[p] = pipes[first].features(batch["images"])
+                for n, e in encoders.items():
+                    bevs[n, p] = e(feats[p], batch)
+            fns[f"features/{p}"] = lambda p=p: _amp(p, lambda: pipes[first].features(batch["images"]))
+            for n, e in encoders.items():
+                fns[f"bev/{n}/{p}"] = lambda e=e, p=p: _amp(p, lambda: e(feats[p], batch))
+                fns[f"aggregation/{n}/{p}"] = lambda q=pipes[n], b=bevs[n, p], p=p: _amp(p, lambda: q.aggregate(b))
+                fns[f"total/{n}/{p}"] = lambda q=pipes[n], p=p: _amp(p, lambda: q.total(batch))
         t = measure(fns, warmup, repeats)
-        out["features_shape"] = list(feats.shape)
+        out["features_shape"] = list(feats[PRECISIONS[0]].shape)
         for n, e in encoders.items():
-            row = {
-                "image_features_s": t["features"]["wall_s"],
-                "bev_s": t[f"bev/{n}"]["wall_s"],
-                "aggregation_s": t[f"aggregation/{n}"]["wall_s"],
-                "total_s": t[f"total/{n}"]["wall_s"],
-                "cpu_s": {k: t[f"{k}/{n}"]["cpu_s"] for k in ("bev", "aggregation", "total")}
-                | {"image_features": t["features"]["cpu_s"]},
-                "bev_runs_s": t[f"bev/{n}"]["runs_s"],
-                "total_runs_s": t[f"total/{n}"]["runs_s"],
-            }
-            row["bev_share_of_total"] = row["bev_s"] / row["total_s"]
-            if memory:
-                row["bev_peak_bytes"] = peak_bytes(lambda e=e: e(feats, batch))
-                row["total_peak_bytes"] = peak_bytes(lambda p=pipes[n]: p.total(batch))
-            row["bev_shape"] = list(bevs[n].shape)
-            row["parameters"] = sum(p.numel() for p in e.parameters())
-            out["encoders"][n] = row
-            print(f"  [{name}] {n}: " + ", ".join(
-                f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}"
-                for k, v in row.items() if not k.endswith("runs_s") and k != "cpu_s"), flush=True)  # fmt: skip
+            for p in PRECISIONS:
+                row = {
+                    "image_features_s": t[f"features/{p}"]["wall_s"],
+                    "bev_s": t[f"bev/{n}/{p}"]["wall_s"],
+                    "aggregation_s": t[f"aggregation/{n}/{p}"]["wall_s"],
+                    "total_s": t[f"total/{n}/{p}"]["wall_s"],
+                    "cpu_s": {k: t[f"{k}/{n}/{p}"]["cpu_s"] for k in ("bev", "aggregation", "total")}
+                    | {"image_features": t[f"features/{p}"]["cpu_s"]},
+                    "bev_runs_s": t[f"bev/{n}/{p}"]["runs_s"],
+                    "total_runs_s": t[f"total/{n}/{p}"]["runs_s"],
+                    "places_per_s": batch["images"].shape[0] / t[f"total/{n}/{p}"]["wall_s"],
+                }
+                row["bev_share_of_total"] = row["bev_s"] / row["total_s"]
+                if memory and p == DEFAULT_PRECISION:
+                    row["bev_peak_bytes"] = peak_bytes(lambda e=e, p=p: _amp(p, lambda: e(feats[p], batch)))
+                    row["total_peak_bytes"] = peak_bytes(lambda q=pipes[n], p=p: _amp(p, lambda: q.total(batch)))
+                row["bev_shape"] = list(bevs[n, p].shape)
+                row["parameters"] = sum(x.numel() for x in e.parameters())
+                out["encoders"][f"{n}/{p}"] = row
+                print(f"  [{name}] {n}/{p}: " + ", ".join(
+                    f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}"
+                    for k, v in row.items() if not k.endswith("runs_s") and k != "cpu_s"), flush=True)  # fmt: skip
         if "deformable" in encoders:
-            _LAST[name] = (encoders["deformable"], batch, feats, pipes["deformable"])
+            _LAST[name] = (encoders["deformable"], batch, feats[DEFAULT_PRECISION], pipes["deformable"])
     encs = out["encoders"]
-    if "vanilla" in encs and "deformable" in encs:
-        v, d = encs["vanilla"], encs["deformable"]
-        out["ratios"] = {
-            "deformable_over_vanilla_bev_time": d["bev_s"] / v["bev_s"],
-            "deformable_over_vanilla_bev_cpu_time": d["cpu_s"]["bev"] / v["cpu_s"]["bev"],
-        }
+    ratios = {}
+    dp = DEFAULT_PRECISION
+    if f"vanilla/{dp}" in encs and f"deformable/{dp}" in encs:
+        v, d = encs[f"vanilla/{dp}"], encs[f"deformable/{dp}"]
+        ratios["deformable_over_vanilla_bev_time"] = d["bev_s"] / v["bev_s"]
+        ratios["deformable_over_vanilla_bev_cpu_time"] = d["cpu_s"]["bev"] / v["cpu_s"]["bev"]
         if memory:
-            out["ratios"]["deformable_over_vanilla_bev_peak_memory"] = d["bev_peak_bytes"] / v["bev_peak_bytes"]
+            ratios["deformable_over_vanilla_bev_peak_memory"] = d["bev_peak_bytes"] / v["bev_peak_bytes"]
+    for n in encoders:
+        a, b = encs.get(f"{n}/32-true"), encs.get(f"{n}/bf16-mixed")
+        if a and b:
+            for stage in ("image_features", "bev", "aggregation", "total"):
+                ratios[f"{n}_bf16_over_fp32_{stage}_time"] = b[f"{stage}_s"] / a[f"{stage}_s"]
+    out["ratios"] = ratios
     return out
+
+
+def _amp(precision: str, fn):
+    with autocast(precision, "cpu"):
+        return fn()
 
 
 def profile_stage(fn, path: Path, repeats: int = 2) -> str:
@@ -245,6 +276,23 @@ def setting_synthetic(warmup, repeats, channels, B=1):
     return info, bench_setting("synthetic", backbone, encoders, batch, channels, warmup, repeats)
 
 
+def setting_map(warmup, repeats, channels, B=32):
+    """Map building: the default CPU model (tiny backbone) on eval batches of B places; places/s."""
+    geo = data_geometry("synthetic", {"bev_range": 32.0, "z_range": [0.0, 8.0], "image_size": [96, 192]})
+    H, W = geo["image_size"]
+    backbone = ImageBackbone("tiny", out_stage=3, out_channels=channels, fuse_previous=True)
+    common = dict(bev_range=geo["bev_range"], z_range=geo["z_range"])
+    vcfg, dcfg = encoder_defaults("vanilla"), encoder_defaults("deformable")
+    encoders = {
+        "vanilla": VanillaBEVEncoder(channels, channels, **(vcfg | common)),
+        "deformable": DeformableBEVEncoder(channels, channels, **(dcfg | common)),
+    }
+    batch = make_batch(B, 4, H, W, hfov_deg=100.0, cam_z=1.6)
+    info = {"cameras": 4, "image_hw": [H, W], "backbone": "tiny (the CPU default)", "channels": channels,
+            "batch": B, **geo, "note": "model forward only (inference_mode); image decoding not included"}  # fmt: skip
+    return info, bench_setting("map", backbone, encoders, batch, channels, warmup, repeats, memory=False)
+
+
 def setting_train_batch(warmup, repeats, channels):
     """Forward + backward of the deformable encoder on a 16-place synthetic batch, rebatched vs naive."""
     geo = data_geometry("synthetic", {"bev_range": 32.0, "z_range": [0.0, 8.0], "image_size": [96, 192]})
@@ -293,7 +341,8 @@ def setting_train_batch(warmup, repeats, channels):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="synthetic setting only, 1 warm-up, 3 repeats")
-    p.add_argument("--settings", nargs="+", default=None, choices=["nclt", "synthetic", "train_batch"])
+    p.add_argument("--settings", nargs="+", default=None, choices=["nclt", "synthetic", "map", "train_batch"])
+    p.add_argument("--precisions", nargs="+", default=["32-true", "bf16-mixed"], help="each timed, interleaved")
     p.add_argument("--warmup", type=int, default=None)
     p.add_argument("--repeats", type=int, default=None)
     p.add_argument("--channels", type=int, default=128, help="backbone output = BEV channels")
@@ -301,13 +350,18 @@ def main(argv=None) -> int:
     p.add_argument("--no-profile", action="store_true", help="skip pyinstrument profiles of missed targets")
     p.add_argument("--out", type=Path, default=ROOT / "outputs" / "bench_bev.json")
     args = p.parse_args(argv)
-    settings = args.settings or (["synthetic"] if args.quick else ["nclt", "synthetic", "train_batch"])
+    settings = args.settings or (["synthetic"] if args.quick else ["nclt", "synthetic", "map", "train_batch"])
+    PRECISIONS[:] = args.precisions
+    if DEFAULT_PRECISION not in PRECISIONS:
+        PRECISIONS.append(DEFAULT_PRECISION)
     warmup = args.warmup if args.warmup is not None else 1
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 5)
     torch.manual_seed(0)
     report = {
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
-                    "torch": torch.__version__, "threads": torch.get_num_threads()},
+                    "torch": torch.__version__, "threads": torch.get_num_threads(),
+                    "load_average_start": list(os.getloadavg()),
+                    "default_precision": DEFAULT_PRECISION, "why": resolve_precision("auto", "cpu")[1]},
         "method": {"latency": f"median of {repeats} interleaved runs after {warmup} warm-up, inference_mode; "
                               "wall clock (cpu_s: process CPU time)",
                    "memory": "peak live torch CPU tensor bytes above the stage's start (profiler allocation events)"},
@@ -319,14 +373,16 @@ def main(argv=None) -> int:
             info, res = setting_nclt(warmup, repeats, args.channels)
         elif name == "synthetic":
             info, res = setting_synthetic(warmup, repeats, args.synthetic_channels)
+        elif name == "map":
+            info, res = setting_map(warmup, repeats, args.synthetic_channels)
         else:
             info, res = setting_train_batch(warmup, repeats, args.synthetic_channels)
         report["settings"][name] = {"config": info, "results": res}
     targets = {}
     for name, s in report["settings"].items():
         r = s["results"]
-        if "ratios" in r:
-            d = r["encoders"]["deformable"]
+        if "deformable_over_vanilla_bev_peak_memory" in r.get("ratios", {}):
+            d = r["encoders"][f"deformable/{DEFAULT_PRECISION}"]
             targets[name] = {
                 "deformable_bev_time_le_0.5x_vanilla": r["ratios"]["deformable_over_vanilla_bev_time"] <= 0.5,
                 "deformable_bev_peak_memory_le_0.25x_vanilla": r["ratios"].get(
@@ -334,6 +390,7 @@ def main(argv=None) -> int:
                 "deformable_bev_le_25pct_of_total": d["bev_share_of_total"] <= 0.25,
             }  # fmt: skip
     report["targets"] = targets
+    report["machine"]["load_average_end"] = list(os.getloadavg())
     report["profiles"] = {}
     if not args.no_profile:
         for name, t in targets.items():
@@ -358,11 +415,12 @@ def main(argv=None) -> int:
 
 def print_table(report: dict) -> None:
     print(f"\nthreads={report['machine']['threads']}  torch={report['machine']['torch']}")
-    hdr = f"{'setting':<10} {'encoder':<11} {'features ms':>11} {'BEV ms':>9} {'aggr ms':>8} {'total ms':>9} "
+    print(f"load average {report['machine']['load_average_start']} -> {report['machine'].get('load_average_end')}")
+    hdr = f"{'setting':<10} {'encoder':<22} {'features ms':>11} {'BEV ms':>9} {'aggr ms':>8} {'total ms':>9} "
     print(hdr + f"{'BEV %':>6} {'BEV peak MB':>11} {'total peak MB':>13}")
     for name, s in report["settings"].items():
         for enc, r in s["results"].get("encoders", {}).items():
-            print(f"{name:<10} {enc:<11} {1e3 * r['image_features_s']:>11.1f} {1e3 * r['bev_s']:>9.1f} "
+            print(f"{name:<10} {enc:<22} {1e3 * r['image_features_s']:>11.1f} {1e3 * r['bev_s']:>9.1f} "
                   f"{1e3 * r['aggregation_s']:>8.2f} {1e3 * r['total_s']:>9.1f} {100 * r['bev_share_of_total']:>5.0f}% "
                   f"{r.get('bev_peak_bytes', 0) / 2**20:>11.1f} {r.get('total_peak_bytes', 0) / 2**20:>13.1f}")  # fmt: skip
         if "ratios" in s["results"]:
