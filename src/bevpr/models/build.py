@@ -3,13 +3,18 @@ aggregator, fusion, lidar; node ``model``)."""
 
 from __future__ import annotations
 
+import logging
+
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from bevpr.errors import ConfigError
 from bevpr.models.aggregators import DFTHead
 from bevpr.models.place_model import PlaceModel
+from bevpr.models.precision import resolve_precision
 from bevpr.models.yaw import YawHead
+
+log = logging.getLogger(__name__)
 
 
 def _has_target(node) -> bool:
@@ -39,6 +44,10 @@ def build_place_model(cfg: DictConfig) -> PlaceModel:
             raise ConfigError(
                 "fusion=late concatenates descriptors of the panorama baseline and needs encoder=panorama"
             )
+    # a checkpoint without the key predates mixed precision: it was trained in fp32
+    precision, why = resolve_precision(cfg.get("precision", "32-true"), (cfg.get("trainer") or {}).get("accelerator"))
+    if cfg.get("precision") == "auto":
+        log.info("precision=%s (auto: %s)", precision, why)
     model_cfg = cfg.get("model") or {}
     grid = None
     if is_bev:
@@ -53,6 +62,7 @@ def build_place_model(cfg: DictConfig) -> PlaceModel:
         yaw_head=yaw_head,
         num_rings=None if grid is None else grid[0],
         num_sectors=None if grid is None else grid[1],
+        precision=precision,
     )
 
 

@@ -49,6 +49,7 @@ def collect(roots: list[Path]) -> list[dict]:
                     "aggregator": _short(cfg.get("aggregator", {}).get("_target_")),
                     "fusion": _short(cfg.get("fusion", {}).get("_target_")),
                     "seed": cfg.get("seed", ""),
+                    "precision": cfg.get("precision", "32-true"),  # runs before the key were fp32
                     "epochs": cfg.get("trainer", {}).get("max_epochs", ""),
                     **{k: m.get(k) for k in COLUMNS},
                     "data_wait": wait.get("data_wait_share"),
