@@ -174,8 +174,12 @@ def test_database_frames_localize_to_themselves(loc):
     for i, r in enumerate(res):
         assert r.db_indices[0] == i and r.db_frame_ids[0] == m.frame_ids[i]
         assert r.distances[0] < 1e-3 and r.distances[1] > r.distances[0]
-        assert r.position == (pytest.approx(m.positions[i, 0]), pytest.approx(m.positions[i, 1]))
-        assert abs(r.relative_yaw) < 1e-3 and abs(wrap_to_pi(r.heading - m.yaws[i])) < 1e-3
+        # metric pose from the (float16, PCA-projected) map BEV of the same frame: the frame's own pose
+        assert np.hypot(r.position[0] - m.positions[i, 0], r.position[1] - m.positions[i, 1]) < 0.01
+        assert abs(math.degrees(r.relative_yaw)) < 0.05 and abs(math.degrees(wrap_to_pi(r.heading - m.yaws[i]))) < 0.05
+        assert (
+            r.map_rank == 0 and r.candidates["peak"][0] > 0.99 and r.candidates["peak"][0] == r.candidates["peak"].max()
+        )
     # a single sample (no batch dimension) works the same
     one = loc.localize(ds[3], top_k=1)
     assert len(one) == 1 and one[0].db_indices[0] == 3

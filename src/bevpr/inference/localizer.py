@@ -22,8 +22,9 @@ the candidates from the dataset; ``"auto"`` stores when the total is at most ``m
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,9 +35,12 @@ from bevpr.data.format import PlaceDatasetError, read_dataset
 from bevpr.geometry.transforms import wrap_angle
 from bevpr.inference.checkpoint import LoadedModel, descriptor_dim, load_place_model, model_fingerprint
 from bevpr.inference.errors import LocalizeError, MapMismatchError
+from bevpr.inference.forward import embed_outputs
 from bevpr.inference.map import LocalizationMap
+from bevpr.inference.pose import PoseConfig, compose_map_pose, estimate_relative_pose
 
 log = logging.getLogger(__name__)
+DEFAULT_POSE = PoseConfig()
 
 
 @dataclass
@@ -51,7 +55,15 @@ class LocalizationResult:
         heading: radians in (-pi, pi], CCW from map +x; None for panorama models.
         relative_yaw: radians, the query rig's yaw relative to the top-1 database frame; None for
             panorama models.
-        db_yaw: radians, the top-1 database frame's yaw.
+        db_yaw: radians, the yaw of the map frame the pose is relative to.
+        map_rank: position in ``db_indices`` of that map frame (0 unless re-ranking by the BEV
+            correlation peak chose another candidate).
+        candidates: per candidate (k,) metric-pose results: ``x``, ``y`` (m), ``yaw`` (rad), ``peak``,
+            ``sharpness``, ``yaw_ratio`` (see :class:`~bevpr.inference.pose.RelativePose`); None when
+            no metric pose was estimated (panorama models, ``pose=None``).
+        confidence: score in [0, 1] (probability that the pose is within the success thresholds, when
+            a calibrated confidence model is set), else None.
+        timings_ms: this query's share of the batch's time per stage (descriptor, retrieval, pose).
     """
 
     db_indices: np.ndarray
@@ -61,6 +73,10 @@ class LocalizationResult:
     heading: float | None
     relative_yaw: float | None
     db_yaw: float
+    map_rank: int = 0
+    candidates: dict | None = None
+    confidence: float | None = None
+    timings_ms: dict = field(default_factory=dict)
 
 
 def _collate(samples: Sequence[dict]) -> dict:
@@ -76,10 +92,21 @@ class Localizer:
             input pipeline: image size, panorama size, LiDAR points).
         device: torch device for the forward passes.
         fingerprint: precomputed :func:`~bevpr.inference.checkpoint.model_fingerprint` (computed when None).
+        pose: metric pose estimation from the BEV (BEV models); None: the map frame's position and the
+            polar-correlation heading only.
+        rerank: order the top-k candidates by their BEV correlation peak (with ``pose``).
+        confidence: a fitted :class:`~bevpr.inference.confidence.ConfidenceModel`, or None.
     """
 
     def __init__(
-        self, model: torch.nn.Module, cfg: Mapping, device: str | torch.device = "cpu", fingerprint: dict | None = None
+        self,
+        model: torch.nn.Module,
+        cfg: Mapping,
+        device: str | torch.device = "cpu",
+        fingerprint: dict | None = None,
+        pose: PoseConfig | None = DEFAULT_POSE,
+        rerank: bool = True,
+        confidence=None,
     ):
         from omegaconf import DictConfig, OmegaConf
 
@@ -92,12 +119,18 @@ class Localizer:
         self.checkpoint_path: str | None = None
         self.map: LocalizationMap | None = None
         self._map_dataset = None
+        self.pose = pose if self.is_bev else None
+        self.rerank = bool(rerank)
+        self.confidence = confidence
+        enc = getattr(model, "encoder", None)
+        self.bev_range = float(getattr(enc, "bev_range", (self.cfg.get("data") or {}).get("bev_range", 0.0)) or 0.0)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> Localizer:
-        """The localizer of a training checkpoint or run folder (:func:`~bevpr.inference.checkpoint.load_place_model`)."""
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", **kwargs) -> Localizer:
+        """The localizer of a training checkpoint or run folder (:func:`~bevpr.inference.checkpoint.load_place_model`);
+        ``kwargs`` go to the constructor (``pose``, ``rerank``, ``confidence``)."""
         loaded: LoadedModel = load_place_model(path)
-        loc = cls(loaded.model, loaded.cfg, device=device)
+        loc = cls(loaded.model, loaded.cfg, device=device, **kwargs)
         loc.checkpoint_path = str(loaded.path)
         return loc
 
@@ -168,13 +201,16 @@ class Localizer:
         return b
 
     @torch.inference_mode()
-    def embed(self, batch: Mapping) -> dict[str, torch.Tensor]:
+    def embed(self, batch: Mapping, want_bev: bool | None = None) -> dict[str, torch.Tensor]:
         """Model outputs of a batch (no grad): ``descriptor`` (B, D) float32 and, for BEV models,
-        ``polar_bev`` (B, C, R, S)."""
-        out = self.model(self._to_device(self.as_batch(batch)))
+        ``polar_bev`` (B, C, R, S) and (with ``want_bev``, default: when estimating poses) ``bev``
+        (B, C, X, Y), the Cartesian BEV."""
+        want_bev = self.pose is not None if want_bev is None else want_bev
+        out = embed_outputs(self.model, self._to_device(self.as_batch(batch)), want_bev=want_bev)
         res = {"descriptor": out["descriptor"].float()}
-        if "polar_bev" in out:
-            res["polar_bev"] = out["polar_bev"]
+        for k in ("polar_bev", "bev"):
+            if k in out:
+                res[k] = out[k]
         return res
 
     # ------------------------------------------------------------------ map
@@ -187,46 +223,21 @@ class Localizer:
         batch_size: int = 16,
         num_workers: int = 0,
         max_polar_bytes: int = 1 << 30,
+        bev_dims: int = 16,
     ) -> LocalizationMap:
-        """Embed the frames of a database ``session`` (of ``region``, or all), keeping positions, yaws,
-        frame ids and the polar BEVs as float16 (``polar="store"``), none (``"recompute"``), or whichever
-        fits ``max_polar_bytes`` (``"auto"``). Becomes this localizer's map and is returned."""
-        if polar not in ("auto", "store", "recompute"):
-            raise ValueError(f"build_map: polar must be 'auto', 'store' or 'recompute', got '{polar}'")
-        ds = self.dataset(dataset_root, session, region)
-        N = len(ds)
-        store = None if (self.is_bev and polar == "auto") else (self.is_bev and polar == "store")
-        descs, polars = [], []
-        for batch in self._loader(ds, batch_size, num_workers):
-            out = self.embed(batch)
-            descs.append(out["descriptor"].cpu().numpy())
-            if store is None:  # auto: decided on the first batch from the measured polar BEV size
-                store = N * out["polar_bev"][0].numel() * 2 <= max_polar_bytes
-            if store:
-                polars.append(out["polar_bev"].to(torch.float16).cpu().numpy())
-        descriptors = np.concatenate(descs).astype(np.float32)
-        fp = self.fingerprint()
-        if descriptors.shape[1] != fp["descriptor_dim"]:
-            raise LocalizeError(
-                f"build_map: the model gives {descriptors.shape[1]}-d descriptors, expected {fp['descriptor_dim']}"
-            )
-        sess = ds.split.sessions[0]
-        m = LocalizationMap(
-            descriptors=descriptors,
-            positions=ds.split.xy.copy(),
-            yaws=ds.split.yaw.copy(),
-            frame_ids=np.array([sess.frames[i].frame_id for i in ds.split.frame], np.int64),
-            frames=ds.split.frame.copy(),
-            session=session,
-            region=region,
-            dataset_root=str(Path(dataset_root).resolve()),
-            fingerprint=fp,
-            polar=np.concatenate(polars) if store else None,
-            meta={"checkpoint": self.checkpoint_path},
+        """Embed the frames of a database ``session`` (of ``region``, or all); the map becomes this
+        localizer's and is returned (:func:`bevpr.inference.map_builder.build_map`). BEV models with
+        ``pose`` keep ``bev_dims``-channel Cartesian BEVs; ``polar`` chooses whether polar BEVs are kept
+        for the retrieval-only heading (``store`` | ``recompute`` | ``auto``: store when the total is at
+        most ``max_polar_bytes``)."""
+        from bevpr.inference.map_builder import build_map
+
+        if self.pose is not None and polar == "auto":
+            polar = "recompute"  # metric pose uses the Cartesian BEVs; polar ones only on demand
+        m, ds = build_map(
+            self, dataset_root, session, region, polar, batch_size, num_workers, max_polar_bytes, bev_dims=bev_dims
         )
-        m.validate(f"map of {dataset_root}/{session}")
         self.map, self._map_dataset = m, ds
-        log.info("map: %d frames of %s/%s (region %s), D=%d", N, dataset_root, session, region, descriptors.shape[1])
         return m
 
     def save_map(self, path: str | Path) -> Path:
@@ -280,41 +291,109 @@ class Localizer:
         """Localize a sample or a batch (batch keys) in the map -> one result per query."""
         if self.map is None:
             raise LocalizeError("localize: no map; call build_map or load_map first")
+        t0 = time.perf_counter()
         out = self.embed(sample_or_batch)
-        return self.localize_embedded(out["descriptor"], out.get("polar_bev"), top_k)
+        t_desc = time.perf_counter() - t0
+        return self.localize_embedded(out["descriptor"], out.get("polar_bev"), top_k, bev=out.get("bev"), t_desc=t_desc)
+
+    def _check_queries(self, q: np.ndarray) -> None:
+        m = self.map
+        if q.ndim != 2 or q.shape[1] != m.descriptors.shape[1]:
+            raise MapMismatchError(
+                f"query descriptors have shape {tuple(q.shape)}, the map's are {m.descriptors.shape[1]}-d "
+                f"(map of {m.dataset_root}/{m.session}, built with {m.meta.get('checkpoint')})"
+            )
+        bad = np.flatnonzero(~np.isfinite(q).all(axis=1))
+        if len(bad):
+            raise LocalizeError(f"localize: non-finite query descriptors in batch rows {bad[:5].tolist()} (NaN input?)")
+
+    def _metric_poses(self, bev: torch.Tensor, idx: np.ndarray) -> dict:
+        """Per candidate (B, k) map poses from the Cartesian BEVs (:mod:`bevpr.inference.pose`)."""
+        m = self.map
+        if m.bev is None:
+            raise LocalizeError(
+                f"map of {m.dataset_root}/{m.session} keeps no Cartesian BEVs (built without pose estimation); "
+                "rebuild it (map.rebuild=true) or localize with pose=none"
+            )
+        B, k = idx.shape
+        rows = idx.reshape(-1)
+        qb = m.bev_projection.project(bev.float().cpu())
+        ref = torch.from_numpy(np.ascontiguousarray(m.bev[rows])).float()
+        rel = estimate_relative_pose(qb.repeat_interleave(k, 0), ref, self.bev_range, self.num_sectors, self.pose)
+        xy, yaw = compose_map_pose(m.positions[rows], m.yaws[rows], rel.yaw, rel.translation)
+        return {
+            "x": xy[:, 0].reshape(B, k),
+            "y": xy[:, 1].reshape(B, k),
+            "yaw": yaw.reshape(B, k),
+            "relative_yaw": rel.yaw.reshape(B, k),
+            "peak": rel.peak.reshape(B, k),
+            "sharpness": rel.sharpness.reshape(B, k),
+            "yaw_ratio": rel.yaw_peak_ratio.reshape(B, k),
+        }
 
     def localize_embedded(
-        self, descriptor: torch.Tensor, polar_bev: torch.Tensor | None = None, top_k: int = 5
+        self,
+        descriptor: torch.Tensor,
+        polar_bev: torch.Tensor | None = None,
+        top_k: int = 5,
+        bev: torch.Tensor | None = None,
+        t_desc: float = float("nan"),
     ) -> list[LocalizationResult]:
-        """As :meth:`localize`, from already computed descriptors (B, D) and polar BEVs (B, C, R, S)."""
+        """As :meth:`localize`, from already computed descriptors (B, D), polar BEVs (B, C, R, S) and
+        Cartesian BEVs (B, C, X, Y); ``t_desc``: seconds the descriptors took (for the timings)."""
         from bevpr.models.yaw import estimate_yaw
 
         m = self.map
         q = descriptor.detach().float().cpu().numpy()
-        if q.shape[1] != m.descriptors.shape[1]:
-            raise MapMismatchError(f"query descriptors have dimension {q.shape[1]}, the map {m.descriptors.shape[1]}")
+        self._check_queries(q)
+        B = len(q)
+        t0 = time.perf_counter()
         dist, idx = m.index.search(q, top_k)
-        top1 = idx[:, 0]
-        rel = None
-        if polar_bev is not None and self.is_bev:
-            ref = self._map_polar(top1)
+        t1 = time.perf_counter()
+        cand, rank, rel = None, np.zeros(B, np.int64), None
+        if self.pose is not None and bev is not None:
+            cand = self._metric_poses(bev, idx)
+            if self.rerank:
+                rank = cand["peak"].argmax(axis=1)
+        elif polar_bev is not None and self.is_bev:
+            ref = self._map_polar(idx[:, 0])
             with torch.inference_mode():
                 rel = estimate_yaw(polar_bev.float().to(self.device), ref).cpu().numpy().astype(np.float64)
+        t2 = time.perf_counter()
+        ms = {"descriptor": 1e3 * t_desc / B, "retrieval": 1e3 * (t1 - t0) / B, "pose": 1e3 * (t2 - t1) / B}
         results = []
-        for b in range(len(q)):
-            r1 = int(top1[b])
-            db_yaw = float(m.yaws[r1])
+        for b in range(B):  # assembling result objects only; all numerics above are batched
+            r = int(rank[b])
+            row = int(idx[b, r])
+            c = None if cand is None else {key: v[b].copy() for key, v in cand.items()}
+            if c is not None:
+                position, heading, relative = (
+                    (float(c["x"][r]), float(c["y"][r])),
+                    float(c["yaw"][r]),
+                    float(c["relative_yaw"][r]),
+                )
+            else:
+                position = (float(m.positions[row, 0]), float(m.positions[row, 1]))
+                relative = None if rel is None else float(rel[b])
+                heading = None if rel is None else float(wrap_angle(m.yaws[row] + rel[b]))
             results.append(
                 LocalizationResult(
                     db_indices=idx[b].copy(),
                     db_frame_ids=m.frame_ids[idx[b]].copy(),
                     distances=dist[b].copy(),
-                    position=(float(m.positions[r1, 0]), float(m.positions[r1, 1])),
-                    heading=None if rel is None else float(wrap_angle(db_yaw + rel[b])),
-                    relative_yaw=None if rel is None else float(rel[b]),
-                    db_yaw=db_yaw,
+                    position=position,
+                    heading=heading,
+                    relative_yaw=relative,
+                    db_yaw=float(m.yaws[row]),
+                    map_rank=r,
+                    candidates=c,
+                    timings_ms=dict(ms),
                 )
             )
+        if self.confidence is not None:
+            conf = self.confidence.predict(results)
+            for res, p in zip(results, conf):
+                res.confidence = float(p)
         return results
 
     def localize_session(
@@ -327,9 +406,10 @@ class Localizer:
         num_workers: int = 0,
     ) -> tuple[list[LocalizationResult], object]:
         """Localize every frame of a query session (of ``region``) -> (results, its PlaceDataset)."""
+        if self.map is None:
+            raise LocalizeError("localize_session: no map; call build_map or load_map first")
         ds = self.dataset(dataset_root, session, region)
         results: list[LocalizationResult] = []
         for batch in self._loader(ds, batch_size, num_workers):
-            out = self.embed(batch)
-            results += self.localize_embedded(out["descriptor"], out.get("polar_bev"), top_k)
+            results += self.localize(batch, top_k)
         return results, ds

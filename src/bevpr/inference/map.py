@@ -16,12 +16,13 @@ import numpy as np
 
 from bevpr.data.format import atomic_write_bytes
 from bevpr.evaluation.index import FlatL2Index
+from bevpr.inference.bev_projection import BEVProjection
 from bevpr.inference.errors import LocalizeError
 
 MAP_FORMAT_VERSION = 1
 MAP_NPZ = "map.npz"
 MAP_JSON = "map.json"
-_META_KEYS = (
+_META_KEYS = (  # the json's own keys; anything else is carried in LocalizationMap.meta
     "format_version",
     "session",
     "region",
@@ -45,6 +46,7 @@ class LocalizationMap:
         frames: (N,) int64, row of the session's frames table.
         polar: (N, C, R, S) float16 polar BEVs when stored, else None (recomputed from
             ``dataset_root`` / ``session`` / ``frames`` for the candidates only).
+        bev: (N, d, X, Y) float16 Cartesian BEVs projected by ``bev_projection`` (for metric pose), or None.
     """
 
     descriptors: np.ndarray
@@ -57,6 +59,8 @@ class LocalizationMap:
     dataset_root: str
     fingerprint: dict
     polar: np.ndarray | None = None
+    bev: np.ndarray | None = None
+    bev_projection: BEVProjection | None = None
     meta: dict = field(default_factory=dict)
     _index: FlatL2Index | None = field(default=None, repr=False)
 
@@ -83,6 +87,11 @@ class LocalizationMap:
         }
         if self.polar is not None:
             arrays["polar"] = self.polar.astype(np.float16)
+        if self.bev is not None:
+            arrays["bev"] = self.bev.astype(np.float16)
+            arrays["bev_mean"] = self.bev_projection.mean.astype(np.float32)
+            arrays["bev_basis"] = self.bev_projection.basis.astype(np.float32)
+            self.meta["bev_explained_variance"] = float(self.bev_projection.explained)
         np.savez(buf, **arrays)
         data = buf.getvalue()
         atomic_write_bytes(path / MAP_NPZ, data)
@@ -133,6 +142,10 @@ class LocalizationMap:
             dataset_root=meta["dataset_root"],
             fingerprint=meta["fingerprint"],
             polar=arrays.get("polar"),
+            bev=arrays.get("bev"),
+            bev_projection=None
+            if "bev" not in arrays
+            else BEVProjection(arrays["bev_mean"], arrays["bev_basis"], float(meta.get("bev_explained_variance", 1.0))),
             meta={k: v for k, v in meta.items() if k not in _META_KEYS},
         )
         m.validate(str(npz))

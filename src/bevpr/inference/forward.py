@@ -1,0 +1,26 @@
+"""The place model's forward pass that also keeps the Cartesian BEV (for metric pose and export).
+
+:meth:`PlaceModel.forward` returns the descriptor and the polar BEV; pose estimation also needs the
+encoder's Cartesian BEV (B, C, X, Y), which the polar BEV is resampled from. :func:`embed_outputs`
+runs the same steps as ``PlaceModel.forward`` for BEV models (tested equal) and keeps it.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from bevpr.data import keys
+from bevpr.geometry.polar import cartesian_to_polar
+
+
+def embed_outputs(model: torch.nn.Module, batch: dict, want_bev: bool = True) -> dict[str, torch.Tensor]:
+    """Outputs of a :class:`~bevpr.models.place_model.PlaceModel` on a batch: ``descriptor`` (B, D);
+    BEV models also ``polar_bev`` (B, C', R, S) (fused, as the model's) and, with ``want_bev``,
+    ``bev`` (B, C, X, Y), the visual Cartesian BEV (rows body +x, columns body +y)."""
+    if not model.is_bev or not want_bev:
+        return dict(model(batch))
+    bev = model.encoder(model.image_features(batch[keys.IMAGES]), batch)
+    polar = cartesian_to_polar(bev, model.num_rings, model.num_sectors)
+    if model.fusion is not None:
+        polar = model.fusion(polar, batch)
+    return {"descriptor": model.aggregator(polar), "polar_bev": polar, "bev": bev}

@@ -1,0 +1,109 @@
+"""bevpr.inference.pose: known-answer tests of the BEV warp, the translation / heading estimate and the
+composition into a map pose (conventions: body x forward, y left; yaw CCW from map +x; T_map_body)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from bevpr.inference.pose import (
+    PoseConfig,
+    compose_map_pose,
+    correlation_peak,
+    cross_power,
+    estimate_relative_pose,
+    warp_bev,
+)
+
+R_M, X = 32.0, 32  # +-32 m, 2 m cells (the default synthetic BEV)
+CELL = 2 * R_M / X
+
+
+def render(landmarks: np.ndarray, feats: np.ndarray, xy, yaw: float, sigma: float = 2.5) -> torch.Tensor:
+    """BEV (C, X, X) of a body at map pose (xy, yaw): each landmark (L, 2) map metres a Gaussian blob of
+    its features (L, C), evaluated at the cell centres mapped into the map frame (T_map_body)."""
+    c = -R_M + (np.arange(X) + 0.5) * CELL
+    bx, by = np.meshgrid(c, c, indexing="ij")  # rows: body x, columns: body y
+    cs, sn = math.cos(yaw), math.sin(yaw)
+    wx, wy = xy[0] + cs * bx - sn * by, xy[1] + sn * bx + cs * by
+    d2 = (wx[..., None] - landmarks[:, 0]) ** 2 + (wy[..., None] - landmarks[:, 1]) ** 2
+    return torch.from_numpy(np.einsum("xyl,lc->cxy", np.exp(-d2 / (2 * sigma**2)), feats)).float()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rng = np.random.default_rng(0)
+    return rng.uniform(-70, 70, (400, 2)), rng.normal(size=(400, 6))
+
+
+def wrap_deg(a):
+    return np.abs((np.degrees(a) + 180.0) % 360.0 - 180.0)
+
+
+def test_warp_moves_a_landmark_to_R_u_plus_t():
+    bev = torch.zeros(1, 1, X, X)
+    bev[0, 0, 20, 16] = 1.0  # body point u = (x, y) = (8 + 1, 0 + 1) m (cell centres at -31 + 2i)
+    out = warp_bev(bev, torch.tensor([math.pi / 2]), torch.tensor([[2.0, -3.0]]))  # +90 deg, then (+2, -3) cells
+    i, j = divmod(int(out.flatten().argmax()), X)
+    u = np.array([-R_M + (20 + 0.5) * CELL, -R_M + (16 + 0.5) * CELL])
+    v = np.array([-u[1], u[0]]) + np.array([2.0, -3.0]) * CELL  # R(90) u + t
+    assert (-R_M + (i + 0.5) * CELL, -R_M + (j + 0.5) * CELL) == pytest.approx(tuple(v))
+
+
+def test_correlation_peak_of_a_circular_sub_cell_shift():
+    """A periodic BEV shifted by a fractional number of cells (Fourier shift theorem): the upsampled
+    peak finds the shift to a few hundredths of a cell, with height ~1."""
+    g = torch.Generator().manual_seed(0)
+    q = torch.nn.functional.avg_pool2d(torch.randn(3, 4, X, X, generator=g), 3, 1, 1, count_include_pad=False)
+    true = torch.tensor([[1.3, -2.6], [0.0, 0.45], [-3.71, 2.2]])
+    fx = torch.fft.fftfreq(X)[:, None]
+    fy = torch.fft.fftfreq(X)[None, :]
+    ramp = torch.exp(-2j * math.pi * (fx * true[:, 0, None, None] + fy * true[:, 1, None, None]))  # r(v) = q(v - t)
+    r = torch.fft.ifft2(torch.fft.fft2(q) * ramp[:, None]).real
+    for whiten in (1.0, 0.5):
+        shift, peak, psr = correlation_peak(cross_power(q, r, whiten), upsample=10)
+        assert torch.allclose(shift, true, atol=0.05), (whiten, shift)
+        assert torch.all(peak > 0.8) and torch.all(psr > 10)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_relative_pose_and_map_pose_known_answer(scene, seed):
+    """Map frame at (p_c, psi_c), query at p_c + d, psi_c + dyaw (any heading, 35% reversed streets
+    included): the estimate recovers the query's map pose to a fraction of a 2 m cell and a degree."""
+    lm, ft = scene
+    rng = np.random.default_rng(seed)
+    n = 4
+    pc, yc = rng.uniform(-5, 5, (n, 2)), rng.uniform(-math.pi, math.pi, n)
+    pq, yq = pc + rng.uniform(-3, 3, (n, 2)), yc + rng.uniform(-math.pi, math.pi, n)
+    Q = torch.stack([render(lm, ft, pq[i], yq[i]) for i in range(n)])
+    C = torch.stack([render(lm, ft, pc[i], yc[i]) for i in range(n)])
+    rel = estimate_relative_pose(Q, C, R_M, 120, PoseConfig())
+    # T_c_q: yaw psi_q - psi_c; translation R(-psi_c)(p_q - p_c)
+    t_true = np.stack([np.cos(yc) * (pq - pc)[:, 0] + np.sin(yc) * (pq - pc)[:, 1],
+                       -np.sin(yc) * (pq - pc)[:, 0] + np.cos(yc) * (pq - pc)[:, 1]], -1)  # fmt: skip
+    assert np.all(wrap_deg(rel.yaw - (yq - yc)) < 1.0)
+    assert np.all(np.linalg.norm(rel.translation - t_true, axis=1) < 0.1 * CELL)
+    xy, yaw = compose_map_pose(pc, yc, rel.yaw, rel.translation)
+    assert np.all(np.linalg.norm(xy - pq, axis=1) < 0.1 * CELL) and np.all(wrap_deg(yaw - yq) < 1.0)
+    assert np.all(rel.peak > 0.9)
+
+
+def test_unrelated_bevs_have_a_low_peak(scene):
+    lm, ft = scene
+    q = render(lm, ft, (0, 0), 0.0)[None]
+    other = render(lm[::-1] * -1.0, np.random.default_rng(5).normal(size=ft.shape), (0, 0), 0.0)[None]
+    same = estimate_relative_pose(q, render(lm, ft, (1.0, 0.5), 0.3)[None], R_M, 120)
+    diff = estimate_relative_pose(q, other, R_M, 120)
+    assert same.peak[0] > 0.9 > 0.5 > diff.peak[0] and same.sharpness[0] > diff.sharpness[0]
+
+
+def test_compose_map_pose_by_hand():
+    xy, yaw = compose_map_pose(
+        np.array([[10.0, 5.0]]), np.array([math.pi / 2]), np.array([math.pi]), np.array([[2.0, 1.0]])
+    )
+    # map frame faces +y: its forward 2 m is map +y, its left 1 m is map -x; heading 90 + 180 -> -90 deg
+    np.testing.assert_allclose(xy, [[9.0, 7.0]], atol=1e-12)
+    assert yaw[0] == pytest.approx(-math.pi / 2)
