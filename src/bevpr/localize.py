@@ -21,18 +21,22 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import hydra
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
 from bevpr.data.format import atomic_write_bytes
-from bevpr.evaluation.localization import errors, summarize
+from bevpr.evaluation.localization import errors, precision_recall, share_at_precision, success, summarize
 from bevpr.geometry.transforms import wrap_angle as wrap_to_pi
 from bevpr.inference.checkpoint import load_checkpoint, model_fingerprint, weights_hash
+from bevpr.inference.confidence import ConfidenceModel
 from bevpr.inference.errors import CheckpointError, LocalizeError, MapMismatchError
 from bevpr.inference.localizer import LocalizationResult, Localizer
 from bevpr.inference.map import MAP_JSON, LocalizationMap
-from bevpr.reporting.localization import write_results_csv
+from bevpr.inference.pose import PoseConfig
+from bevpr.inference.sequence import SequenceConfig, apply_choice, filter_sequence
+from bevpr.reporting.localization import plot_trajectory, query_records, write_results_csv, write_results_json
 
 __all__ = [
     "CheckpointError",
@@ -62,15 +66,48 @@ def _resolve_root(root, cfg: dict, data_override: Mapping | None) -> Path:
     return resolve_dataset_root(OmegaConf.to_container(data, resolve=True))
 
 
+def pose_config(node) -> PoseConfig | None:
+    """The ``pose`` group -> :class:`PoseConfig` (None when ``pose.enabled`` is false)."""
+    if node is None or not node.get("enabled", False):
+        return None
+    fields = {f for f in PoseConfig.__dataclass_fields__}
+    return PoseConfig(**{k: v for k, v in OmegaConf.to_container(node, resolve=True).items() if k in fields})
+
+
+def sequence_config(node) -> SequenceConfig | None:
+    if node is None or not node.get("enabled", False):
+        return None
+    fields = {f for f in SequenceConfig.__dataclass_fields__}
+    return SequenceConfig(**{k: v for k, v in OmegaConf.to_container(node, resolve=True).items() if k in fields})
+
+
+def _localize(loc: Localizer, root, session, region, cfg: DictConfig, seq: SequenceConfig | None):
+    results, ds = loc.localize_session(
+        root, session, region, top_k=cfg.top_k, batch_size=cfg.batch_size, num_workers=cfg.num_workers
+    )
+    if seq is not None:
+        sess = ds.split.sessions[0]
+        apply_choice(results, filter_sequence(results, sess.timestamps_us[ds.split.frame], seq), loc.map.yaws)
+    pos_err, head_err = errors(results, ds.split.xy, ds.split.yaw)
+    return results, ds, pos_err, head_err
+
+
 def run_localization(cfg: DictConfig) -> dict:
-    """The CLI's work, from a composed ``localize`` config; returns the summary."""
-    loc = Localizer.from_checkpoint(cfg.checkpoint, device=cfg.device)
+    """The CLI's work, from a composed ``localize`` config; returns the summary. Every output file is
+    written atomically after all the work is done (a failure leaves none half-written)."""
+    pose = pose_config(cfg.get("pose"))
+    seq = sequence_config(cfg.get("sequence"))
+    rerank = bool(cfg.get("pose") is not None and cfg.pose.get("rerank", False))
+    loc = Localizer.from_checkpoint(cfg.checkpoint, device=cfg.device, pose=pose, rerank=rerank)
+    if seq is not None and loc.pose is None:
+        raise LocalizeError(
+            "sequence=hmm needs metric poses: a BEV model and pose=bev (got pose=none or a panorama model)"
+        )
     data_node = cfg.get("data")
     data_override = OmegaConf.to_container(data_node, resolve=True) if OmegaConf.is_config(data_node) else {}
     map_root = _resolve_root(cfg.map.root, loc.cfg, data_override)
     query_root = _resolve_root(cfg.query.root, loc.cfg, data_override) if cfg.query.get("root") else map_root
     out_dir = Path(cfg.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     map_path = cfg.map.get("path")
     reused = False
     if map_path and (Path(map_path) / MAP_JSON).is_file() and not cfg.map.get("rebuild", False):
@@ -82,6 +119,7 @@ def run_localization(cfg: DictConfig) -> dict:
             )
         reused = True
     else:
+        bev_dims = int(cfg.pose.get("bev_dims", 16)) if cfg.get("pose") is not None else 16
         loc.build_map(
             map_root,
             cfg.map.session,
@@ -89,20 +127,26 @@ def run_localization(cfg: DictConfig) -> dict:
             polar=cfg.map.polar,
             batch_size=cfg.batch_size,
             num_workers=cfg.num_workers,
+            bev_dims=bev_dims,
         )
-        if map_path:
-            loc.save_map(map_path)
-    results, ds = loc.localize_session(
-        query_root,
-        cfg.query.session,
-        cfg.query.region,
-        top_k=cfg.top_k,
-        batch_size=cfg.batch_size,
-        num_workers=cfg.num_workers,
-    )
-    pos_err, head_err = errors(results, ds.split.xy, ds.split.yaw)
-    radius = float(cfg.success_radius)
-    csv_path = write_results_csv(out_dir / "localize.csv", results, ds, pos_err, head_err, radius)
+    radius, max_head = float(cfg.success_radius), float(cfg.confidence.max_heading_deg)
+    conf_model, calib = None, None
+    if cfg.confidence.get("path"):
+        conf_model = ConfidenceModel.load(cfg.confidence.path)
+    elif cfg.confidence.get("calibrate_region"):
+        cal_region = cfg.confidence.calibrate_region
+        if cal_region == cfg.query.region:
+            raise LocalizeError(
+                f"confidence.calibrate_region={cal_region} is the query region: calibrate on another (val)"
+            )
+        c_res, _, c_pe, c_he = _localize(loc, query_root, cfg.query.session, cal_region, cfg, seq)
+        conf_model = ConfidenceModel.fit(c_res, success(c_pe, c_he, radius, max_head))
+        calib = {"region": cal_region, **(conf_model.meta or {})}
+    results, ds, pos_err, head_err = _localize(loc, query_root, cfg.query.session, cfg.query.region, cfg, seq)
+    if conf_model is not None:
+        for r, p in zip(results, conf_model.predict(results)):
+            r.confidence = float(p)
+    ok = success(pos_err, head_err, radius, max_head)
     summary = summarize(pos_err, head_err, radius)
     summary.update(
         {
@@ -113,9 +157,43 @@ def run_localization(cfg: DictConfig) -> dict:
             "map_reused": reused,
             "query_session": cfg.query.session,
             "query_region": cfg.query.region,
-            "csv": str(csv_path),
+            "pose": None if pose is None else vars(pose),
+            "rerank": loc.rerank,
+            "sequence": None if seq is None else vars(seq),
+            f"share_within_{radius:g}m_{max_head:g}deg": float(ok.mean()) if len(ok) else float("nan"),
+            "median_timings_ms": {
+                k: float(np.nanmedian([r.timings_ms.get(k, np.nan) for r in results]))
+                for k in ("descriptor", "retrieval", "pose")
+            },
         }
     )
+    pr = None
+    if conf_model is not None:
+        conf = np.array([r.confidence for r in results])
+        summary["confidence"] = {
+            "calibration": calib or {"path": str(cfg.confidence.path)},
+            "share_at_precision": share_at_precision(conf, ok, tuple(cfg.confidence.precision_levels)),
+        }
+        pr = precision_recall(conf, ok)
+    # all the work is done: write the outputs (each atomically)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if map_path and not reused:
+        loc.save_map(map_path)
+    csv_path = write_results_csv(out_dir / "localize.csv", results, ds, pos_err, head_err, radius)
+    summary["csv"] = str(csv_path)
+    write_results_json(out_dir / "localize.json", query_records(results, ds, pos_err, head_err), summary)
+    if conf_model is not None:
+        conf_model.save(out_dir / "confidence.json")
+        rows = ["threshold,precision,share_localized,accepted"]
+        rows += [
+            f"{t:.6f},{p:.6f},{r:.6f},{n}"
+            for t, p, r, n in zip(*(pr[k] for k in ("threshold", "precision", "recall", "accepted")))
+        ]
+        atomic_write_bytes(out_dir / "precision_recall.csv", ("\n".join(rows) + "\n").encode())
+    if cfg.get("plot", True):
+        est = np.array([r.position for r in results], np.float64).reshape(-1, 2)
+        title = f"{cfg.query.session}:{cfg.query.region or 'all'} in {cfg.map.session} ({len(loc.map)} frames)"
+        plot_trajectory(out_dir / "trajectory.png", est, ds.split.xy, loc.map.positions, pos_err, title)
     atomic_write_bytes(out_dir / "localize_summary.json", json.dumps(summary, indent=1).encode())
     w = f"{radius:g}m"
     print(
