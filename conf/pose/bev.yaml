@@ -2,10 +2,10 @@
 # then alternating yaw (about the common origin) and sub-cell translation (phase correlation, upsampled).
 enabled: true
 rerank: true              # order the top-k candidates by their BEV correlation peak
-bev_dims: 16              # map BEVs keep this many principal channels (float16; 32 KB a place at 32 x 32)
-yaw_hypotheses: 2         # polar-correlation peaks tried per candidate (catches the 180-degree ambiguity)
+bev_dims: 8               # map BEVs keep this many principal channels (float16; 16 KB a place at 32 x 32)
+yaw_hypotheses: 1         # polar-correlation peaks tried per candidate (2 catches 180-degree ambiguities, +25% time)
 upsample: 10              # translation peak resolution before the parabola: 1/upsample cell
 window_taper: 0.3         # radial raised-cosine window: taper over this fraction of the radius
 whiten: 0.5               # cross-power normalization exponent (1: pure phase correlation; 0: plain correlation)
-iterations: 2             # rounds of (yaw, translation)
-num_rings: 40             # rings of the polar resampling for the yaw steps
+iterations: 1             # rounds of (yaw about the common origin, translation)
+num_rings: 16             # rings of the polar resampling for the yaw steps

@@ -119,7 +119,7 @@ def run_localization(cfg: DictConfig) -> dict:
             )
         reused = True
     else:
-        bev_dims = int(cfg.pose.get("bev_dims", 16)) if cfg.get("pose") is not None else 16
+        bev_dims = int(cfg.pose.get("bev_dims", 8)) if cfg.get("pose") is not None else 8
         loc.build_map(
             map_root,
             cfg.map.session,

@@ -38,8 +38,6 @@ TINY_WORLD = [
     "data.image_size=[16,32]",
     "data.world.lidar.beams=8",
     "data.world.lidar.azimuth_resolution_deg=6.0",
-    "data.world.region_blocks={train:1,val:1,test:1}",
-    "data.world.buffer_length=10",
 ]
 EQUIVARIANT_VANILLA = [
     "encoder=vanilla",

@@ -80,7 +80,7 @@ def test_relative_pose_and_map_pose_known_answer(scene, seed):
     pq, yq = pc + rng.uniform(-3, 3, (n, 2)), yc + rng.uniform(-math.pi, math.pi, n)
     Q = torch.stack([render(lm, ft, pq[i], yq[i]) for i in range(n)])
     C = torch.stack([render(lm, ft, pc[i], yc[i]) for i in range(n)])
-    rel = estimate_relative_pose(Q, C, R_M, 120, PoseConfig())
+    rel = estimate_relative_pose(Q, C, R_M, 120, PoseConfig(yaw_hypotheses=2, iterations=3, num_rings=40))
     # T_c_q: yaw psi_q - psi_c; translation R(-psi_c)(p_q - p_c)
     t_true = np.stack([np.cos(yc) * (pq - pc)[:, 0] + np.sin(yc) * (pq - pc)[:, 1],
                        -np.sin(yc) * (pq - pc)[:, 0] + np.cos(yc) * (pq - pc)[:, 1]], -1)  # fmt: skip

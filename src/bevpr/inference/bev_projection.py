@@ -2,8 +2,8 @@
 
 Pose estimation correlates BEVs channel by channel, so its cost and a map's per-place BEV storage grow
 with the channel count C (128 by default). The leading principal components of the map's BEV cells
-keep most of the signal: with ``dims`` = 16 the cost falls ~8x and a place's float16 BEV is
-16 x 32 x 32 x 2 bytes = 32 KB (instead of 256 KB).
+keep most of the signal: with ``dims`` = 8 the cost falls ~16x and a place's float16 BEV is
+8 x 32 x 32 x 2 bytes = 16 KB (instead of 256 KB).
 """
 
 from __future__ import annotations

@@ -219,7 +219,7 @@ class Localizer:
         batch_size: int = 16,
         num_workers: int = 0,
         max_polar_bytes: int = 1 << 30,
-        bev_dims: int = 16,
+        bev_dims: int = 8,
     ) -> LocalizationMap:
         """Embed the frames of a database ``session`` (of ``region``, or all); the map becomes this
         localizer's and is returned (:func:`bevpr.inference.map_builder.build_map`). BEV models with

@@ -3,7 +3,7 @@
 Per frame the map keeps the descriptor, the pose, the frame id and, for BEV models, either
 
 - the Cartesian BEV projected on its leading principal channels (``bev_dims``, float16; what metric
-  pose estimation correlates; 32 KB a place at 16 x 32 x 32), the projection fitted on the first
+  pose estimation correlates; 16 KB a place at 8 x 32 x 32), the projection fitted on the first
   ``fit_frames`` frames and applied to every batch as it comes (bounded memory), and/or
 - the polar BEV (float16, C x R x S x 2 bytes, 1.2 MB at 128 x 40 x 120) for the retrieval-only
   heading (``polar="store"``; ``"auto"``: when the total fits ``max_polar_bytes``; ``"recompute"``:
@@ -35,7 +35,7 @@ def build_map(
     num_workers: int = 0,
     max_polar_bytes: int = 1 << 30,
     store_bev: bool | None = None,
-    bev_dims: int = 16,
+    bev_dims: int = 8,
     fit_frames: int = 128,
 ) -> LocalizationMap:
     """Embed the frames of ``session`` (of ``region``, or all) with the localizer ``loc``'s model.

@@ -52,12 +52,12 @@ class PoseConfig:
         num_rings: rings of the polar BEV used for the coarse yaw (sectors: the model's S).
     """
 
-    yaw_hypotheses: int = 2
+    yaw_hypotheses: int = 1
     upsample: int = 10
     window_taper: float = 0.3
     whiten: float = 0.5
-    iterations: int = 3
-    num_rings: int = 40
+    iterations: int = 1
+    num_rings: int = 16
 
 
 @dataclass
