@@ -324,3 +324,43 @@ def test_fusion_models_load_scans_and_localize(world, tmp_path, overrides):
     r = lz.localize(lz.dataset(world, "db", "test")[1])[0]
     assert r.db_indices[0] == 1 and r.distances[0] < 1e-3
     assert (r.heading is None) == (not lz.is_bev)
+
+
+# ------------------------------------------------------------------------------------------------ forward, export
+def test_embed_outputs_equal_the_model_forward(loc):
+    from bevpr.inference.forward import embed_outputs
+
+    ds = loc.dataset(loc.map.dataset_root, "query", "test")
+    batch = torch.utils.data.default_collate([ds[i] for i in range(3)])
+    with torch.inference_mode():
+        a, b = loc.model(batch), embed_outputs(loc.model, batch)
+        bev = loc.model.bev(batch)
+    assert torch.equal(a["descriptor"], b["descriptor"]) and torch.equal(a["polar_bev"], b["polar_bev"])
+    assert torch.equal(b["bev"], bev) and b["bev"].shape[-2:] == (16, 16)
+
+
+@pytest.mark.parametrize("encoder", ["vanilla", "deformable"])
+def test_torchscript_export_matches_eager(world, tmp_path, encoder):
+    """Traced on one batch, the exported module gives the eager descriptors and BEVs on another."""
+    from bevpr.inference.export import export_torchscript, load_exported
+
+    over = (
+        EQUIVARIANT_VANILLA
+        if encoder == "vanilla"
+        else ["encoder=deformable", "encoder.grid_size=8", "encoder.num_layers=1", "aggregator.crop=8"]
+    )
+    lz = Localizer.from_checkpoint(save_checkpoint(train_cfg(world.parent, *over), tmp_path / "m.ckpt"))
+    ds = lz.dataset(world, "query", "test")
+    first = torch.utils.data.default_collate([ds[i] for i in range(2)])
+    other = torch.utils.data.default_collate([ds[i] for i in range(2, 5)])
+    path = export_torchscript(lz.model, first, tmp_path / "model.pt")
+    exported = load_exported(path)
+    with torch.inference_mode():
+        eager = lz.embed(other, want_bev=True)
+        d, polar, bev = exported(*(other[k] for k in ("images", "intrinsics", "T_body_cam", "image_valid")))
+    torch.testing.assert_close(d, eager["descriptor"], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(polar, eager["polar_bev"], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(bev, eager["bev"], atol=1e-5, rtol=1e-4)
+    (tmp_path / "junk.pt").write_bytes(b"not a model")
+    with pytest.raises(LocalizeError, match=r"junk\.pt: cannot be loaded as TorchScript"):
+        load_exported(tmp_path / "junk.pt")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import torch
 
-from bevpr.data import keys
 from bevpr.geometry.polar import cartesian_to_polar
 
 
@@ -19,7 +18,7 @@ def embed_outputs(model: torch.nn.Module, batch: dict, want_bev: bool = True) ->
     ``bev`` (B, C, X, Y), the visual Cartesian BEV (rows body +x, columns body +y)."""
     if not model.is_bev or not want_bev:
         return dict(model(batch))
-    bev = model.encoder(model.image_features(batch[keys.IMAGES]), batch)
+    bev = model.bev(batch)
     polar = cartesian_to_polar(bev, model.num_rings, model.num_sectors)
     if model.fusion is not None:
         polar = model.fusion(polar, batch)
