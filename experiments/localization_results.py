@@ -9,7 +9,10 @@ test regions), then every variant from the same embeddings through :meth:`Locali
 - ``retrieval``: the top-1 map frame's position and the polar phase-correlation heading (no metric pose);
 - ``pose``: metric pose from the BEV for the top-1 candidate (no re-ranking);
 - ``pose_rerank``: metric pose for the top-k, re-ranked by the BEV correlation peak (the default);
-- ``pose_rerank_hmm``: as above with the HMM sequence filter (``sequence=hmm``).
+- ``pose_rerank_fused``: position = peak-weighted mean of the candidates near the chosen one
+  (``pose.fuse_radius_m``; radius and weight chosen on val);
+- ``pose_rerank_fused_hmm``: as above with the HMM sequence filter (``sequence=hmm``; its settings
+  chosen on val).
 
 Confidence: fitted on val (success = within 2 m and 5 deg), precision-recall on test. Timings: CPU time
 per query and stage on one thread, descriptor and pose measured interleaved in this process. Counts
@@ -19,7 +22,9 @@ come with Wilson 95% intervals; re-ranking vs top-1 R@1 with an exact McNemar te
 from __future__ import annotations
 
 import argparse
+import copy
 import hashlib
+import io
 import json
 import math
 import os
@@ -62,7 +67,6 @@ def count(ok: np.ndarray) -> dict:
 
 def evaluate(loc, ds, desc, bev, top_k, variant, seq_cfg):
     """Results of one variant; returns (results, cpu seconds per query of retrieval + pose)."""
-    m = loc.map
     loc.pose = None if variant == "retrieval" else loc._pose_cfg
     loc.rerank = variant.startswith("pose_rerank")
     results, cpu = [], 0.0
@@ -79,10 +83,32 @@ def evaluate(loc, ds, desc, bev, top_k, variant, seq_cfg):
         rel = estimate_yaw(q, ref).numpy().astype(np.float64)
         for r, y in zip(results, rel):
             r.relative_yaw, r.heading = float(y), float(math.remainder(r.db_yaw + y, 2 * math.pi))
-    if variant.endswith("hmm"):
-        sess = ds.split.sessions[0]
-        apply_choice(results, filter_sequence(results, sess.timestamps_us[ds.split.frame], seq_cfg), m.yaws)
     return results, cpu / len(desc)
+
+
+def post_process(results, ds, m, seq_cfg=None, fuse=None):
+    """A copy of pose results with the HMM choice and / or candidate fusion applied."""
+    res = copy.deepcopy(results)
+    choice = np.array([r.map_rank for r in res])
+    if seq_cfg is not None:
+        sess = ds.split.sessions[0]
+        choice = filter_sequence(res, sess.timestamps_us[ds.split.frame], seq_cfg)
+    apply_choice(res, choice, m.yaws, fuse)
+    return res
+
+
+def tune(val_results, val_ds, m, grid, make):
+    """The setting of ``grid`` with the most val queries within 2 m and 5 deg (ties: the first)."""
+    best, best_k = None, -1
+    for g in grid:
+        res = post_process(val_results, val_ds, m, **make(g))
+        pe, he = errors(res, val_ds.split.xy, val_ds.split.yaw)
+        k = int(success(pe, he).sum())
+        med = np.median(pe[pe <= 2.0]) if (pe <= 2.0).any() else np.inf
+        score = (k, -med)
+        if best is None or score > best_k:
+            best, best_k = g, score
+    return best
 
 
 def summarize_variant(results, ds, m, radius=2.0, max_head=5.0):
@@ -125,6 +151,14 @@ def main(argv=None) -> None:
     torch.set_num_threads(a.threads)
     torch.set_grad_enabled(False)
     loc = Localizer.from_checkpoint(a.checkpoint)
+    ck_bytes = Path(loc.checkpoint_path).read_bytes()
+    ck_meta = {
+        "checkpoint_epoch": int(
+            torch.load(io.BytesIO(ck_bytes), map_location="cpu", weights_only=False).get("epoch", -1)
+        ),
+        "checkpoint_sha1": hashlib.sha1(ck_bytes).hexdigest()[:16],
+    }
+    del ck_bytes
     loc._pose_cfg = loc.pose
     t0 = time.time()
     mds, mdesc, mbev, map_cpu = embed_session(loc, a.root, a.map_session, None)
@@ -152,10 +186,7 @@ def main(argv=None) -> None:
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
         ).stdout.strip(),
         "checkpoint": loc.checkpoint_path,
-        "checkpoint_epoch": int(
-            torch.load(loc.checkpoint_path, map_location="cpu", weights_only=False).get("epoch", -1)
-        ),
-        "checkpoint_sha1": hashlib.sha1(Path(loc.checkpoint_path).read_bytes()).hexdigest()[:16],
+        **ck_meta,
         "world": str(a.root),
         "map": {
             "session": a.map_session,
@@ -174,11 +205,37 @@ def main(argv=None) -> None:
     per = {}
     for region in ("val", "test"):
         ds, desc, bev, desc_cpu = queries[region]
-        for v in ("retrieval", "pose", "pose_rerank", "pose_rerank_hmm"):
+        for v in ("retrieval", "pose", "pose_rerank"):
             res, cpu = evaluate(loc, ds, desc, bev, a.top_k, v, seq_cfg)
             s = summarize_variant(res, ds, loc.map)
             s["cpu_ms_per_query"] = {"descriptor": 1e3 * desc_cpu, "retrieval_and_pose": 1e3 * cpu}
             per[(region, v)] = (res, ds, s)
+    # fusion and HMM settings: chosen on val only, then applied to both regions
+    vres, vds = per[("val", "pose_rerank")][:2]
+    fuse = tune(
+        vres,
+        vds,
+        loc.map,
+        [(0.0, 0.0)] + [(r, b) for r in (1.5, 3.0) for b in (20.0, 50.0, 100.0)],
+        lambda g: {"fuse": g},
+    )
+    hmm_grid = [
+        SequenceConfig(window=w, motion_sigma_m=sg, peak_weight=pw)
+        for w in (3, 5)
+        for sg in (2.0, 5.0)
+        for pw in (10.0, 30.0, 100.0)
+    ]
+    seq_cfg = tune(vres, vds, loc.map, hmm_grid, lambda g: {"seq_cfg": g, "fuse": fuse})
+    out["tuned_on_val"] = {"fuse_radius_m_beta": fuse, "sequence": vars(seq_cfg)}
+    out["sequence_config"] = vars(seq_cfg)
+    for region in ("val", "test"):
+        res, ds, _ = per[(region, "pose_rerank")]
+        for v, kw in (
+            ("pose_rerank_fused", {"fuse": fuse}),
+            ("pose_rerank_fused_hmm", {"fuse": fuse, "seq_cfg": seq_cfg}),
+        ):
+            r2 = post_process(res, ds, loc.map, **kw)
+            per[(region, v)] = (r2, ds, summarize_variant(r2, ds, loc.map))
     # timings: retrieval alone vs retrieval + pose, interleaved, on the test queries
     ds, desc, bev, desc_cpu = queries["test"]
     tr = [evaluate(loc, ds, desc, bev, a.top_k, "retrieval", seq_cfg)[1] for _ in range(2)]
@@ -193,7 +250,7 @@ def main(argv=None) -> None:
         "pose": 1e3 * (pose_cpu - retrieval_cpu),
         "pose_share_of_descriptor": (pose_cpu - retrieval_cpu) / desc_cpu,
     }
-    for v in ("retrieval", "pose", "pose_rerank", "pose_rerank_hmm"):
+    for v in ("retrieval", "pose", "pose_rerank", "pose_rerank_fused", "pose_rerank_fused_hmm"):
         val_res, _, _ = per[("val", v)]
         res, ds, s = per[("test", v)]
         if v != "retrieval":
@@ -211,10 +268,13 @@ def main(argv=None) -> None:
         }
     a_ok = per[("test", "pose")][2]["_retrieved_ok"]
     b_ok = per[("test", "pose_rerank")][2]["_retrieved_ok"]
-    c_ok = per[("test", "pose_rerank_hmm")][2]["_retrieved_ok"]
+    c_ok = per[("test", "pose_rerank_fused_hmm")][2]["_retrieved_ok"]
     out["paired_tests_test"] = {
         "rerank_vs_top1_R@1": mcnemar_exact(b_ok, a_ok),
         "hmm_vs_rerank_R@1": mcnemar_exact(c_ok, b_ok),
+        "fused_vs_single_within_2m_5deg": mcnemar_exact(
+            per[("test", "pose_rerank_fused")][2]["_ok"], per[("test", "pose_rerank")][2]["_ok"]
+        ),
     }
     out["load_average_end"] = os.getloadavg()
     out["wall_s"] = time.time() - t0

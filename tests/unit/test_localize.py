@@ -364,3 +364,27 @@ def test_torchscript_export_matches_eager(world, tmp_path, encoder):
     (tmp_path / "junk.pt").write_bytes(b"not a model")
     with pytest.raises(LocalizeError, match=r"junk\.pt: cannot be loaded as TorchScript"):
         load_exported(tmp_path / "junk.pt")
+
+
+@pytest.mark.parametrize(("dx", "dy", "d_deg"), [(4.0, 0.0, 0.0), (0.0, -4.0, 0.0), (4.0, 4.0, 90.0)])
+def test_metric_pose_of_a_moved_rig_end_to_end(loc, dx, dy, d_deg):
+    """Move the body frame against the cameras, T_body_cam <- T(dx, dy) R_z(d) T_body_cam: the new body
+    origin is the old one minus R(yaw)(dx, dy) in the map, and its yaw is yaw - d. The vanilla BEV is
+    exactly equivariant to whole-cell moves (4 m cells here), so the pose against the unmoved map frame
+    must recover that map pose (images untouched: the answer is known exactly)."""
+    m = loc.map
+    ds = loc.dataset(m.dataset_root, "db", "test")
+    d = math.radians(d_deg)
+    for i in (2, 5):
+        s = ds[i]
+        T, new_yaw, _, _ = rotate_body_frame(d, s["T_body_cam"].numpy(), float(m.yaws[i]))
+        T[:, 0, 3] += dx  # translation in the rotated body frame, applied after the rotation
+        T[:, 1, 3] += dy
+        s["T_body_cam"] = torch.from_numpy(T)
+        r = loc.localize(s, top_k=len(m))[0]
+        j = int(np.flatnonzero(r.db_indices == i)[0])  # the unmoved frame among the candidates
+        c = r.candidates
+        y = float(m.yaws[i]) - d  # the moved body's map yaw
+        expect = m.positions[i] - np.array([math.cos(y) * dx - math.sin(y) * dy, math.sin(y) * dx + math.cos(y) * dy])
+        assert np.hypot(c["x"][j] - expect[0], c["y"][j] - expect[1]) < 0.5, (c["x"][j], c["y"][j], expect)
+        assert abs(math.degrees(wrap_to_pi(c["yaw"][j] - new_yaw))) < 2.0

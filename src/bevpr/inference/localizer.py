@@ -37,7 +37,7 @@ from bevpr.inference.checkpoint import LoadedModel, descriptor_dim, load_place_m
 from bevpr.inference.errors import LocalizeError, MapMismatchError
 from bevpr.inference.forward import embed_outputs
 from bevpr.inference.map import LocalizationMap
-from bevpr.inference.pose import PoseConfig, compose_map_pose, estimate_relative_pose
+from bevpr.inference.pose import PoseConfig, compose_map_pose, estimate_relative_pose, fuse_candidates
 
 log = logging.getLogger(__name__)
 DEFAULT_POSE = PoseConfig()
@@ -351,6 +351,10 @@ class Localizer:
             cand = self._metric_poses(bev, idx)
             if self.rerank:
                 rank = cand["peak"].argmax(axis=1)
+            if self.pose.fuse_radius_m > 0:
+                fx, fy = fuse_candidates(
+                    cand["x"], cand["y"], cand["peak"], rank, self.pose.fuse_radius_m, self.pose.fuse_beta
+                )
         elif polar_bev is not None and self.is_bev:
             ref = self._map_polar(idx[:, 0])
             with torch.inference_mode():
@@ -364,7 +368,9 @@ class Localizer:
             c = None if cand is None else {key: v[b].copy() for key, v in cand.items()}
             if c is not None:
                 position, heading, relative = (
-                    (float(c["x"][r]), float(c["y"][r])),
+                    (float(c["x"][r]), float(c["y"][r]))
+                    if self.pose.fuse_radius_m <= 0
+                    else (float(fx[b]), float(fy[b])),
                     float(c["yaw"][r]),
                     float(c["relative_yaw"][r]),
                 )

@@ -49,6 +49,9 @@ class PoseConfig:
         whiten: exponent of the cross-power normalization (1: phase correlation; 0: plain correlation;
             0.5 weighs the low frequencies that smooth BEV features carry more).
         iterations: rounds of (yaw about the common origin, translation at that yaw).
+        fuse_radius_m: when > 0, the position is the average of the candidates' position estimates
+            within this radius of the chosen one, weighted by ``exp(fuse_beta * (peak - chosen peak))``
+            (neighbouring map frames on both sides of the query cancel each other's bias).
         num_rings: rings of the polar BEV used for the coarse yaw (sectors: the model's S).
     """
 
@@ -57,6 +60,8 @@ class PoseConfig:
     window_taper: float = 0.3
     whiten: float = 0.5
     iterations: int = 1
+    fuse_radius_m: float = 0.0
+    fuse_beta: float = 50.0
     num_rings: int = 16
 
 
@@ -330,3 +335,15 @@ def compose_map_pose(
     )
     yaw = np.pi - np.mod(np.pi - (map_yaw + rel_yaw), 2 * np.pi)
     return xy, yaw
+
+
+def fuse_candidates(
+    x: np.ndarray, y: np.ndarray, peak: np.ndarray, chosen: np.ndarray, radius: float, beta: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Peak-weighted mean (B,), (B,) of the candidates' map positions x, y (B, k) metres within ``radius``
+    of the chosen candidate (B,) (see :class:`PoseConfig`)."""
+    ar = np.arange(len(x))
+    d = np.hypot(x - x[ar, chosen][:, None], y - y[ar, chosen][:, None])
+    w = np.where(d <= radius, np.exp(beta * (peak - peak[ar, chosen][:, None])), 0.0)
+    w /= w.sum(axis=1, keepdims=True)
+    return (w * x).sum(axis=1), (w * y).sum(axis=1)

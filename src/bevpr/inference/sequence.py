@@ -62,12 +62,21 @@ def filter_sequence(results: Sequence, timestamps_us: np.ndarray, cfg: SequenceC
     return choice
 
 
-def apply_choice(results: Sequence, choice: np.ndarray, map_yaws: np.ndarray) -> None:
-    """Set each result's pose to its chosen candidate's metric pose (in place)."""
+def apply_choice(
+    results: Sequence, choice: np.ndarray, map_yaws: np.ndarray, fuse: tuple[float, float] | None = None
+) -> None:
+    """Set each result's pose to its chosen candidate's metric pose (in place); ``fuse`` (radius m,
+    beta): the position is the peak-weighted mean of the candidates near the chosen one
+    (:func:`bevpr.inference.pose.fuse_candidates`)."""
+    from bevpr.inference.pose import fuse_candidates
+
     for r, j in zip(results, choice):
         j = int(j)
         c = r.candidates
         r.map_rank = j
         r.db_yaw = float(map_yaws[int(r.db_indices[j])])
         r.position = (float(c["x"][j]), float(c["y"][j]))
+        if fuse is not None and fuse[0] > 0:
+            fx, fy = fuse_candidates(c["x"][None], c["y"][None], c["peak"][None], np.array([j]), *fuse)
+            r.position = (float(fx[0]), float(fy[0]))
         r.heading, r.relative_yaw = float(c["yaw"][j]), float(c["relative_yaw"][j])
