@@ -388,3 +388,36 @@ def test_metric_pose_of_a_moved_rig_end_to_end(loc, dx, dy, d_deg):
         expect = m.positions[i] - np.array([math.cos(y) * dx - math.sin(y) * dy, math.sin(y) * dx + math.cos(y) * dy])
         assert np.hypot(c["x"][j] - expect[0], c["y"][j] - expect[1]) < 0.5, (c["x"][j], c["y"][j], expect)
         assert abs(math.degrees(wrap_to_pi(c["yaw"][j] - new_yaw))) < 2.0
+
+
+def test_bad_query_input_and_maps_are_refused_by_name(loc, tmp_path):
+    m = loc.map
+    ds = loc.dataset(m.dataset_root, "query", "test")
+    s = ds[0]
+    no_cam = dict(s, image_valid=torch.zeros_like(s["image_valid"]))
+    with pytest.raises(LocalizeError, match=r"batch rows \[0\] have no usable camera \('image_valid' all false\)"):
+        loc.localize(no_cam)
+    with pytest.raises(LocalizeError, match=r"the batch lacks \['images'\]"):
+        loc.localize({k: v for k, v in s.items() if k != "images"})
+    nan = torch.full((2, m.descriptors.shape[1]), float("nan"))
+    with pytest.raises(LocalizeError, match=r"non-finite query descriptors in batch rows \[0, 1\]"):
+        loc.localize_embedded(nan)
+    with pytest.raises(MapMismatchError, match=r"query descriptors have shape \(2, 7\), the map's are 64-d"):
+        loc.localize_embedded(torch.zeros(2, 7))
+    # an empty map, and a map whose descriptors hold NaN, are refused on load naming the file and key
+    empty = LocalizationMap(
+        descriptors=m.descriptors[:0], positions=m.positions[:0], yaws=m.yaws[:0], frame_ids=m.frame_ids[:0],
+        frames=m.frames[:0], session="db", region="test", dataset_root=m.dataset_root, fingerprint=m.fingerprint,
+    )  # fmt: skip
+    empty.save(tmp_path / "empty")
+    with pytest.raises(LocalizeError, match=r"empty.map\.npz: the map is empty \(0 frames\)"):
+        loc.load_map(tmp_path / "empty")
+    bad = LocalizationMap(**{**{k: getattr(m, k) for k in ("positions", "yaws", "frame_ids", "frames", "session",
+                             "region", "dataset_root", "fingerprint")}, "descriptors": m.descriptors.copy()})  # fmt: skip
+    bad.descriptors[3, 0] = np.nan
+    bad.save(tmp_path / "nan")
+    with pytest.raises(
+        LocalizeError, match=r"nan.map\.npz: 'descriptors' has non-finite values in 1 rows \(first \[3\]\)"
+    ):
+        LocalizationMap.load(tmp_path / "nan")
+    assert loc.map is m  # nothing replaced by a refused map

@@ -24,59 +24,23 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from bevpr.data import keys
 from bevpr.data.format import PlaceDatasetError, read_dataset
 from bevpr.geometry.transforms import wrap_angle
+from bevpr.inference.batch import as_batch, check_batch
 from bevpr.inference.checkpoint import LoadedModel, descriptor_dim, load_place_model, model_fingerprint
 from bevpr.inference.errors import LocalizeError, MapMismatchError
 from bevpr.inference.forward import embed_outputs
 from bevpr.inference.map import LocalizationMap
 from bevpr.inference.pose import PoseConfig, compose_map_pose, estimate_relative_pose, fuse_candidates
+from bevpr.inference.result import LocalizationResult
 
 log = logging.getLogger(__name__)
 DEFAULT_POSE = PoseConfig()
-
-
-@dataclass
-class LocalizationResult:
-    """One query's answer.
-
-    Attributes:
-        db_indices: (k,) rows of the map, best first.
-        db_frame_ids: (k,) frame ids of those database frames (the session's ``frame_id``).
-        distances: (k,) descriptor (Euclidean) distances.
-        position: (x, y) metres in the map frame.
-        heading: radians in (-pi, pi], CCW from map +x; None for panorama models.
-        relative_yaw: radians, the query rig's yaw relative to the top-1 database frame; None for
-            panorama models.
-        db_yaw: radians, the yaw of the map frame the pose is relative to.
-        map_rank: position in ``db_indices`` of that map frame (0 unless re-ranking by the BEV
-            correlation peak chose another candidate).
-        candidates: per candidate (k,) metric-pose results: ``x``, ``y`` (m), ``yaw`` (rad), ``peak``,
-            ``sharpness``, ``yaw_ratio`` (see :class:`~bevpr.inference.pose.RelativePose`); None when
-            no metric pose was estimated (panorama models, ``pose=None``).
-        confidence: score in [0, 1] (probability that the pose is within the success thresholds, when
-            a calibrated confidence model is set), else None.
-        timings_ms: this query's share of the batch's time per stage (descriptor, retrieval, pose).
-    """
-
-    db_indices: np.ndarray
-    db_frame_ids: np.ndarray
-    distances: np.ndarray
-    position: tuple[float, float]
-    heading: float | None
-    relative_yaw: float | None
-    db_yaw: float
-    map_rank: int = 0
-    candidates: dict | None = None
-    confidence: float | None = None
-    timings_ms: dict = field(default_factory=dict)
 
 
 def _collate(samples: Sequence[dict]) -> dict:
@@ -184,17 +148,7 @@ class Localizer:
     def _to_device(self, batch: Mapping) -> dict:
         return {k: (v.to(self.device) if torch.is_tensor(v) else v) for k, v in batch.items()}
 
-    @staticmethod
-    def as_batch(sample_or_batch: Mapping) -> dict:
-        """A single sample (``images`` (V, 3, H, W) / ``panorama`` (3, Hp, Wp)) gets a batch dimension;
-        a batch is returned as is."""
-        b = dict(sample_or_batch)
-        single = (keys.IMAGES in b and b[keys.IMAGES].dim() == 4) or (
-            keys.IMAGES not in b and keys.PANORAMA in b and b[keys.PANORAMA].dim() == 3
-        )
-        if single:
-            b = {k: (v.unsqueeze(0) if torch.is_tensor(v) else [v]) for k, v in b.items()}
-        return b
+    as_batch = staticmethod(as_batch)
 
     @torch.inference_mode()
     def embed(self, batch: Mapping, want_bev: bool | None = None) -> dict[str, torch.Tensor]:
@@ -202,7 +156,9 @@ class Localizer:
         ``polar_bev`` (B, C, R, S) and (with ``want_bev``, default: when estimating poses) ``bev``
         (B, C, X, Y), the Cartesian BEV."""
         want_bev = self.pose is not None if want_bev is None else want_bev
-        out = embed_outputs(self.model, self._to_device(self.as_batch(batch)), want_bev=want_bev)
+        batch = self.as_batch(batch)
+        check_batch(batch, self.is_bev, self.needs_lidar)
+        out = embed_outputs(self.model, self._to_device(batch), want_bev=want_bev)
         res = {"descriptor": out["descriptor"].float()}
         for k in ("polar_bev", "bev"):
             if k in out:
