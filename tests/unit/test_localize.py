@@ -38,8 +38,6 @@ TINY_WORLD = [
     "data.image_size=[16,32]",
     "data.world.lidar.beams=8",
     "data.world.lidar.azimuth_resolution_deg=6.0",
-    "data.world.region_blocks={train:1,val:1,test:1}",
-    "data.world.buffer_length=10",
 ]
 EQUIVARIANT_VANILLA = [
     "encoder=vanilla",
@@ -174,8 +172,12 @@ def test_database_frames_localize_to_themselves(loc):
     for i, r in enumerate(res):
         assert r.db_indices[0] == i and r.db_frame_ids[0] == m.frame_ids[i]
         assert r.distances[0] < 1e-3 and r.distances[1] > r.distances[0]
-        assert r.position == (pytest.approx(m.positions[i, 0]), pytest.approx(m.positions[i, 1]))
-        assert abs(r.relative_yaw) < 1e-3 and abs(wrap_to_pi(r.heading - m.yaws[i])) < 1e-3
+        # metric pose from the (float16, PCA-projected) map BEV of the same frame: the frame's own pose
+        assert np.hypot(r.position[0] - m.positions[i, 0], r.position[1] - m.positions[i, 1]) < 0.01
+        assert abs(math.degrees(r.relative_yaw)) < 0.05 and abs(math.degrees(wrap_to_pi(r.heading - m.yaws[i]))) < 0.05
+        assert (
+            r.map_rank == 0 and r.candidates["peak"][0] > 0.99 and r.candidates["peak"][0] == r.candidates["peak"].max()
+        )
     # a single sample (no batch dimension) works the same
     one = loc.localize(ds[3], top_k=1)
     assert len(one) == 1 and one[0].db_indices[0] == 3
@@ -322,3 +324,100 @@ def test_fusion_models_load_scans_and_localize(world, tmp_path, overrides):
     r = lz.localize(lz.dataset(world, "db", "test")[1])[0]
     assert r.db_indices[0] == 1 and r.distances[0] < 1e-3
     assert (r.heading is None) == (not lz.is_bev)
+
+
+# ------------------------------------------------------------------------------------------------ forward, export
+def test_embed_outputs_equal_the_model_forward(loc):
+    from bevpr.inference.forward import embed_outputs
+
+    ds = loc.dataset(loc.map.dataset_root, "query", "test")
+    batch = torch.utils.data.default_collate([ds[i] for i in range(3)])
+    with torch.inference_mode():
+        a, b = loc.model(batch), embed_outputs(loc.model, batch)
+        bev = loc.model.bev(batch)
+    assert torch.equal(a["descriptor"], b["descriptor"]) and torch.equal(a["polar_bev"], b["polar_bev"])
+    assert torch.equal(b["bev"], bev) and b["bev"].shape[-2:] == (16, 16)
+
+
+@pytest.mark.parametrize("encoder", ["vanilla", "deformable"])
+def test_torchscript_export_matches_eager(world, tmp_path, encoder):
+    """Traced on one batch, the exported module gives the eager descriptors and BEVs on another."""
+    from bevpr.inference.export import export_torchscript, load_exported
+
+    over = (
+        EQUIVARIANT_VANILLA
+        if encoder == "vanilla"
+        else ["encoder=deformable", "encoder.grid_size=8", "encoder.num_layers=1", "aggregator.crop=8"]
+    )
+    lz = Localizer.from_checkpoint(save_checkpoint(train_cfg(world.parent, *over), tmp_path / "m.ckpt"))
+    ds = lz.dataset(world, "query", "test")
+    first = torch.utils.data.default_collate([ds[i] for i in range(2)])
+    other = torch.utils.data.default_collate([ds[i] for i in range(2, 5)])
+    path = export_torchscript(lz.model, first, tmp_path / "model.pt")
+    exported = load_exported(path)
+    with torch.inference_mode():
+        eager = lz.embed(other, want_bev=True)
+        d, polar, bev = exported(*(other[k] for k in ("images", "intrinsics", "T_body_cam", "image_valid")))
+    torch.testing.assert_close(d, eager["descriptor"], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(polar, eager["polar_bev"], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(bev, eager["bev"], atol=1e-5, rtol=1e-4)
+    (tmp_path / "junk.pt").write_bytes(b"not a model")
+    with pytest.raises(LocalizeError, match=r"junk\.pt: cannot be loaded as TorchScript"):
+        load_exported(tmp_path / "junk.pt")
+
+
+@pytest.mark.parametrize(("dx", "dy", "d_deg"), [(4.0, 0.0, 0.0), (0.0, -4.0, 0.0), (4.0, 4.0, 90.0)])
+def test_metric_pose_of_a_moved_rig_end_to_end(loc, dx, dy, d_deg):
+    """Move the body frame against the cameras, T_body_cam <- T(dx, dy) R_z(d) T_body_cam: the new body
+    origin is the old one minus R(yaw)(dx, dy) in the map, and its yaw is yaw - d. The vanilla BEV is
+    exactly equivariant to whole-cell moves (4 m cells here), so the pose against the unmoved map frame
+    must recover that map pose (images untouched: the answer is known exactly)."""
+    m = loc.map
+    ds = loc.dataset(m.dataset_root, "db", "test")
+    d = math.radians(d_deg)
+    for i in (2, 5):
+        s = ds[i]
+        T, new_yaw, _, _ = rotate_body_frame(d, s["T_body_cam"].numpy(), float(m.yaws[i]))
+        T[:, 0, 3] += dx  # translation in the rotated body frame, applied after the rotation
+        T[:, 1, 3] += dy
+        s["T_body_cam"] = torch.from_numpy(T)
+        r = loc.localize(s, top_k=len(m))[0]
+        j = int(np.flatnonzero(r.db_indices == i)[0])  # the unmoved frame among the candidates
+        c = r.candidates
+        y = float(m.yaws[i]) - d  # the moved body's map yaw
+        expect = m.positions[i] - np.array([math.cos(y) * dx - math.sin(y) * dy, math.sin(y) * dx + math.cos(y) * dy])
+        assert np.hypot(c["x"][j] - expect[0], c["y"][j] - expect[1]) < 0.5, (c["x"][j], c["y"][j], expect)
+        assert abs(math.degrees(wrap_to_pi(c["yaw"][j] - new_yaw))) < 2.0
+
+
+def test_bad_query_input_and_maps_are_refused_by_name(loc, tmp_path):
+    m = loc.map
+    ds = loc.dataset(m.dataset_root, "query", "test")
+    s = ds[0]
+    no_cam = dict(s, image_valid=torch.zeros_like(s["image_valid"]))
+    with pytest.raises(LocalizeError, match=r"batch rows \[0\] have no usable camera \('image_valid' all false\)"):
+        loc.localize(no_cam)
+    with pytest.raises(LocalizeError, match=r"the batch lacks \['images'\]"):
+        loc.localize({k: v for k, v in s.items() if k != "images"})
+    nan = torch.full((2, m.descriptors.shape[1]), float("nan"))
+    with pytest.raises(LocalizeError, match=r"non-finite query descriptors in batch rows \[0, 1\]"):
+        loc.localize_embedded(nan)
+    with pytest.raises(MapMismatchError, match=r"query descriptors have shape \(2, 7\), the map's are 64-d"):
+        loc.localize_embedded(torch.zeros(2, 7))
+    # an empty map, and a map whose descriptors hold NaN, are refused on load naming the file and key
+    empty = LocalizationMap(
+        descriptors=m.descriptors[:0], positions=m.positions[:0], yaws=m.yaws[:0], frame_ids=m.frame_ids[:0],
+        frames=m.frames[:0], session="db", region="test", dataset_root=m.dataset_root, fingerprint=m.fingerprint,
+    )  # fmt: skip
+    empty.save(tmp_path / "empty")
+    with pytest.raises(LocalizeError, match=r"empty.map\.npz: the map is empty \(0 frames\)"):
+        loc.load_map(tmp_path / "empty")
+    bad = LocalizationMap(**{**{k: getattr(m, k) for k in ("positions", "yaws", "frame_ids", "frames", "session",
+                             "region", "dataset_root", "fingerprint")}, "descriptors": m.descriptors.copy()})  # fmt: skip
+    bad.descriptors[3, 0] = np.nan
+    bad.save(tmp_path / "nan")
+    with pytest.raises(
+        LocalizeError, match=r"nan.map\.npz: 'descriptors' has non-finite values in 1 rows \(first \[3\]\)"
+    ):
+        LocalizationMap.load(tmp_path / "nan")
+    assert loc.map is m  # nothing replaced by a refused map
