@@ -1,0 +1,1 @@
+"""Inference: maps, indexes and localization with a trained model."""

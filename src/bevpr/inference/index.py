@@ -1,0 +1,410 @@
+"""Nearest-neighbour index of a map's descriptors, 10^3 to 10^6 places, with exact distances.
+
+Three kinds (config group ``index=``, :class:`IndexSpec`):
+
+- ``flat``: exact search (FAISS ``IndexFlatL2``); every vector in memory (4 D bytes a place).
+- ``hnsw``: a FAISS HNSW graph; its vectors are stored ``flat`` (exact graph distances, 4 D bytes),
+  ``sq8`` (1 byte a dimension) or ``pq`` (product quantized, ``pq_m`` bytes) besides the graph
+  (about 8 ``hnsw_m`` bytes a place).
+- ``ivf_pq``: an inverted file of ``nlist`` k-means cells (an HNSW over the centroids finds the
+  ``nprobe`` nearest) holding ``pq_m``-byte product-quantized codes: the least memory.
+
+Every kind returns a shortlist of ``rerank`` candidates, which is re-ranked by the exact L2 distance
+to the full float32 vectors, read from a memory-mapped file (``np.memmap``): the returned distances
+are exact, and approximation can only lose a neighbour that missed the shortlist. Pages of that file
+touched by re-ranking are handed back to the page cache (``madvise(MADV_DONTNEED)``) once more than
+``resident_budget_mb`` were touched, so resident memory stays bounded however many queries run.
+
+DFT descriptors (:mod:`bevpr.inference.packing`) are stored packed (144 of 256 entries a channel), with
+identical distances. On disk (one folder): ``index.json`` (metadata; written last, by rename, so a
+failed save leaves the previous index in place), ``vectors-<token>.f32`` (N x stored_dim float32) and,
+except for ``flat``, ``index-<token>.faiss``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import mmap
+import os
+import secrets
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import faiss
+import numpy as np
+
+from bevpr.inference.packing import DFTPacking
+
+log = logging.getLogger(__name__)
+
+INDEX_FORMAT_VERSION = 1
+INDEX_JSON = "index.json"
+KINDS = ("flat", "hnsw", "ivf_pq")
+
+
+class IndexFileError(ValueError):
+    """An index folder is missing, incomplete, corrupt, or does not fit what it is used with."""
+
+
+@dataclass
+class IndexSpec:
+    """How to index a map (the ``index`` config group; fields are its keys).
+
+    kind: flat | hnsw | ivf_pq. rerank: shortlist size re-ranked exactly (at least the k asked for).
+    hnsw_m: graph degree; ef_construction / ef_search: HNSW beam widths; hnsw_storage: flat | sq8 | pq.
+    nlist: IVF cells (null: about 4 sqrt(N), a power of two); nprobe: cells visited per query.
+    pq_m: bytes per product-quantized code (null: stored_dim / 4 rounded to a divisor); pq_nbits: 8.
+    train_size: vectors sampled to train k-means / PQ. chunk_size: vectors per streamed batch.
+    threads: FAISS threads (null: FAISS's default). resident_budget_mb: re-rank pages kept mapped.
+    """
+
+    kind: str = "flat"
+    rerank: int = 64
+    hnsw_m: int = 16
+    ef_construction: int = 64
+    ef_search: int = 64
+    hnsw_storage: str = "flat"
+    nlist: int | None = None
+    nprobe: int = 16
+    pq_m: int | None = None
+    pq_nbits: int = 8
+    train_size: int = 100_000
+    chunk_size: int = 16_384
+    threads: int | None = None
+    resident_budget_mb: float = 32.0
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"index.kind: '{self.kind}' is not one of {'|'.join(KINDS)}")
+        if self.hnsw_storage not in ("flat", "sq8", "pq"):
+            raise ValueError(f"index.hnsw_storage: '{self.hnsw_storage}' is not one of flat|sq8|pq")
+        for k in ("rerank", "hnsw_m", "ef_construction", "ef_search", "nprobe", "pq_nbits", "train_size", "chunk_size"):
+            if int(getattr(self, k)) < 1:
+                raise ValueError(f"index.{k}: must be a positive integer, got {getattr(self, k)}")
+
+    @classmethod
+    def from_config(cls, cfg: Mapping | None) -> IndexSpec:
+        """From a config mapping (e.g. the composed ``index`` group); unknown keys are an error naming them."""
+        cfg = dict(cfg or {})
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - names - {"_target_"})
+        if unknown:
+            raise ValueError(f"index: unknown key(s) {unknown}; expected some of {sorted(names)}")
+        return cls(**{k: v for k, v in cfg.items() if k in names})
+
+    def factory(self, dim: int, n: int) -> str:
+        """The FAISS ``index_factory`` string for ``n`` vectors of ``dim`` (stored) dimensions."""
+        if self.kind == "flat":
+            return "Flat"
+        pq_m = self.pq_m or _divisor_near(dim, max(dim // 4, 1))
+        if dim % pq_m:
+            raise ValueError(f"index.pq_m: {pq_m} does not divide the stored descriptor dimension {dim}")
+        if self.kind == "hnsw":
+            storage = {"flat": "", "sq8": "_SQ8", "pq": f"_PQ{pq_m}x{self.pq_nbits}"}[self.hnsw_storage]
+            return f"HNSW{self.hnsw_m}{storage}"
+        return f"IVF{self.nlist_for(n)}_HNSW32,PQ{pq_m}x{self.pq_nbits}"
+
+    def nlist_for(self, n: int) -> int:
+        if self.nlist:
+            return int(self.nlist)
+        return int(min(max(2 ** round(np.log2(4 * np.sqrt(max(n, 1)))), 16), 65536))
+
+
+def _small_map_fallback(spec: IndexSpec, n: int) -> IndexSpec:
+    """Too few places to train k-means / PQ codebooks: exact search (fast at that size anyway)."""
+    uses_pq = spec.kind == "ivf_pq" or (spec.kind == "hnsw" and spec.hnsw_storage == "pq")
+    need = max(2**spec.pq_nbits if uses_pq else 1, spec.nlist_for(n) if spec.kind == "ivf_pq" else 1)
+    if n >= need:
+        return spec
+    log.warning(
+        "index: %d places are too few for index.kind=%s (needs >= %d); using exact flat search", n, spec.kind, need
+    )
+    return replace(spec, kind="flat")
+
+
+def _quiet_small_training(index, n_train: int) -> None:
+    """FAISS warns once per PQ sub-quantizer when k-means has < 39 points a centroid: warn once instead."""
+    for part in (index, getattr(index, "storage", None)):
+        pq = getattr(faiss.downcast_index(part), "pq", None) if part is not None else None
+        if pq is not None and n_train < 39 * pq.ksub:
+            log.warning("index: %d training vectors for %d PQ centroids (FAISS advises >= 39 each)", n_train, pq.ksub)
+            pq.cp.min_points_per_centroid = 1
+
+
+def _divisor_near(dim: int, target: int) -> int:
+    divs = [d for d in range(1, dim + 1) if dim % d == 0]
+    return min(divs, key=lambda d: (abs(d - target), -d))
+
+
+def _check_finite(x: np.ndarray, what: str, offset: int = 0) -> None:
+    bad = ~np.isfinite(x).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{what}: row {offset + int(np.flatnonzero(bad)[0])} is not finite (NaN or inf)")
+
+
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _sha1(path: Path, chunk: int = 1 << 24) -> str:
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        while b := f.read(chunk):
+            h.update(b)
+    return h.hexdigest()
+
+
+def drop_resident_pages(arr: np.ndarray) -> None:
+    """Unmap the resident pages of an ``np.memmap`` (they stay in the page cache: cheap to fault back)."""
+    mm = getattr(arr, "_mmap", None)
+    if mm is not None and hasattr(mm, "madvise") and hasattr(mmap, "MADV_DONTNEED"):
+        mm.madvise(mmap.MADV_DONTNEED)
+
+
+class MapIndex:
+    """A built index (use :meth:`build` or :meth:`load`). ``search`` takes full descriptors (M, dim).
+
+    Attributes:
+        dim: descriptor dimension D of the model; stored_dim: after packing (= D without packing).
+        spec: the :class:`IndexSpec`; packing: the :class:`DFTPacking` or None; meta: index.json contents.
+    """
+
+    def __init__(self, path: Path, meta: dict, vectors: np.ndarray, faiss_index):
+        self.path, self.meta, self.vectors = Path(path), meta, vectors
+        self.spec = IndexSpec(**meta["spec"])
+        self.packing = DFTPacking.from_dict(meta.get("packing"))
+        self.dim, self.stored_dim = int(meta["dim"]), int(meta["stored_dim"])
+        self._faiss = faiss_index
+        self._touched_bytes = 0
+        self.configure()
+
+    def __len__(self) -> int:
+        return int(self.meta["num_vectors"])
+
+    def configure(self, **overrides) -> None:
+        """Change search-time settings (rerank, ef_search, nprobe, threads, resident_budget_mb) in place."""
+        for k, v in overrides.items():
+            if k not in ("rerank", "ef_search", "nprobe", "threads", "resident_budget_mb"):
+                raise ValueError(f"index: {k} is not a search-time setting")
+            setattr(self.spec, k, v)
+        if self.spec.threads:
+            faiss.omp_set_num_threads(int(self.spec.threads))
+        inner = faiss.downcast_index(self._faiss)
+        if isinstance(inner, faiss.IndexHNSW):
+            inner.hnsw.efSearch = int(self.spec.ef_search)
+        if isinstance(inner, faiss.IndexIVF):
+            inner.nprobe = int(self.spec.nprobe)
+            faiss.downcast_index(inner.quantizer).hnsw.efSearch = max(64, 2 * int(self.spec.nprobe))
+
+    # ------------------------------------------------------------------ build
+    @classmethod
+    def build(
+        cls,
+        path: str | Path,
+        chunks: Iterable[np.ndarray],
+        spec: IndexSpec | None = None,
+        packing: DFTPacking | None = None,
+        dim: int | None = None,
+        total: int | None = None,
+        progress: bool = True,
+        source: str = "descriptors",
+    ) -> MapIndex:
+        """Stream (n_i, dim) float descriptor chunks into an index at ``path`` (a folder) and load it.
+
+        Memory is bounded by one chunk plus the FAISS structure (and ``train_size`` training vectors):
+        chunks are validated (finite, width ``dim``, DFT symmetry when packed) and written to the vector
+        file, then FAISS is trained on a sample and filled chunk by chunk from that file. ``source``
+        names the data in errors. Nothing is visible at ``path`` until index.json is renamed in place.
+        """
+        from tqdm.auto import tqdm
+
+        spec = spec or IndexSpec()
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        token = secrets.token_hex(4)
+        vec_path, fi_path = path / f"vectors-{token}.f32", path / f"index-{token}.faiss"
+        t0 = time.perf_counter()
+        h, n = hashlib.sha1(), 0
+        try:
+            with open(vec_path, "wb") as f:
+                for chunk in tqdm(chunks, total=total, unit="vec", unit_scale=True, disable=not progress, desc="map"):
+                    x = np.asarray(chunk, np.float32)
+                    dim = dim or (x.shape[1] if x.ndim == 2 else None)
+                    if x.ndim != 2 or x.shape[1] != dim:
+                        raise ValueError(f"{source}: expected (N, {dim}) descriptors, got a chunk of shape {x.shape}")
+                    _check_finite(x, source, n)
+                    if packing is not None:
+                        packing.check(x, what=f"{source} (rows {n}..{n + len(x) - 1})")
+                        x = packing.pack(x)
+                    b = np.ascontiguousarray(x).tobytes()
+                    f.write(b)
+                    h.update(b)
+                    n += len(x)
+            if n == 0:
+                raise ValueError(f"{source}: no descriptors; an index needs at least one map place")
+            stored = packing.packed_dim if packing is not None else dim
+            vecs = np.memmap(vec_path, np.float32, "r", shape=(n, stored))
+            spec = _small_map_fallback(spec, n)
+            index = cls._faiss_from_vectors(spec, vecs, fit=True)
+            if spec.kind != "flat":
+                _atomic_write(fi_path, lambda p: faiss.write_index(index, str(p)))
+            meta = {
+                "format_version": INDEX_FORMAT_VERSION,
+                "kind": spec.kind,
+                "factory": spec.factory(stored, n),
+                "spec": asdict(spec),
+                "packing": packing.to_dict() if packing is not None else None,
+                "dim": int(dim),
+                "stored_dim": int(stored),
+                "num_vectors": int(n),
+                "vectors_file": vec_path.name,
+                "vectors_sha1": h.hexdigest(),
+                "index_file": fi_path.name if spec.kind != "flat" else None,
+                "index_sha1": _sha1(fi_path) if spec.kind != "flat" else None,
+                "build_seconds": round(time.perf_counter() - t0, 3),
+            }
+            old = _read_meta(path) if (path / INDEX_JSON).is_file() else None
+            _atomic_write(path / INDEX_JSON, lambda p: p.write_text(json.dumps(meta, indent=1)))
+        except BaseException:
+            vec_path.unlink(missing_ok=True)
+            fi_path.unlink(missing_ok=True)
+            raise
+        if old:  # the previous index's files are no longer referenced
+            for key in ("vectors_file", "index_file"):
+                if old.get(key) and old[key] not in (meta["vectors_file"], meta["index_file"]):
+                    (path / old[key]).unlink(missing_ok=True)
+        return cls(path, meta, vecs, index)
+
+    @staticmethod
+    def _faiss_from_vectors(spec: IndexSpec, vecs: np.ndarray, fit: bool):
+        n, d = vecs.shape
+        if spec.threads:
+            faiss.omp_set_num_threads(int(spec.threads))
+        index = faiss.index_factory(d, spec.factory(d, n), faiss.METRIC_L2)
+        if isinstance(index, faiss.IndexHNSW):
+            index.hnsw.efConstruction = int(spec.ef_construction)
+        for part in (index, getattr(index, "storage", None)):
+            # the factory turns on polysemous training for 8-bit PQ: minutes of CPU, of no use to re-ranking
+            part = faiss.downcast_index(part) if part is not None else None
+            if part is not None and hasattr(part, "do_polysemous_training"):
+                part.do_polysemous_training = False
+        if fit and not index.is_trained:
+            rows = np.sort(np.random.default_rng(0).choice(n, min(n, spec.train_size), replace=False))
+            _quiet_small_training(index, len(rows))
+            index.train(np.ascontiguousarray(vecs[rows]))
+        for s in range(0, n, spec.chunk_size):
+            index.add(np.ascontiguousarray(vecs[s : s + spec.chunk_size]))
+            drop_resident_pages(vecs)
+        return index
+
+    # ------------------------------------------------------------------ load
+    @classmethod
+    def load(cls, path: str | Path, dim: int | None = None, verify: bool = False) -> MapIndex:
+        """Open an index folder. ``dim``: the descriptor dimension it must have (e.g. the model's).
+
+        Checks the metadata, the file sizes and the FAISS file's sha1 (``verify``: the vector file's too,
+        a full read); any problem is an :class:`IndexFileError` naming the file."""
+        path = Path(path)
+        meta = _read_meta(path)
+        if dim is not None and int(meta["dim"]) != int(dim):
+            raise IndexFileError(
+                f"index {path / INDEX_JSON}: holds {meta['dim']}-d descriptors, the model gives {dim}-d; "
+                "rebuild the map with this model"
+            )
+        vec_path = path / meta["vectors_file"]
+        want = int(meta["num_vectors"]) * int(meta["stored_dim"]) * 4
+        if not vec_path.is_file() or vec_path.stat().st_size != want:
+            got = vec_path.stat().st_size if vec_path.is_file() else "missing"
+            raise IndexFileError(f"index {vec_path}: expected {want} bytes of float32 vectors, found {got}")
+        if verify and _sha1(vec_path) != meta["vectors_sha1"]:
+            raise IndexFileError(f"index {vec_path}: sha1 differs from {INDEX_JSON} (corrupt); rebuild the index")
+        vecs = np.memmap(vec_path, np.float32, "r", shape=(int(meta["num_vectors"]), int(meta["stored_dim"])))
+        if hasattr(vecs, "_mmap") and hasattr(mmap, "MADV_RANDOM"):
+            vecs._mmap.madvise(mmap.MADV_RANDOM)  # no read-ahead: re-ranking reads scattered rows
+        spec = IndexSpec(**meta["spec"])
+        if meta["kind"] == "flat":
+            index = cls._faiss_from_vectors(spec, vecs, fit=False)
+        else:
+            fi = path / str(meta["index_file"])
+            if not fi.is_file() or _sha1(fi) != meta["index_sha1"]:
+                raise IndexFileError(f"index {fi}: missing or its sha1 differs from {INDEX_JSON}; rebuild the index")
+            try:
+                index = faiss.read_index(str(fi))
+            except RuntimeError as e:
+                raise IndexFileError(f"index {fi}: FAISS cannot read it ({str(e).splitlines()[0]})") from e
+        if index.ntotal != len(vecs) or index.d != vecs.shape[1]:
+            raise IndexFileError(f"index {path}: FAISS holds {index.ntotal}x{index.d}, vectors {vecs.shape}")
+        return cls(path, meta, vecs, index)
+
+    # ------------------------------------------------------------------ search
+    def prepare_queries(self, queries: np.ndarray) -> np.ndarray:
+        """(M, dim) descriptors -> (M, stored_dim) float32, validated (finite) and packed."""
+        q = np.asarray(queries, np.float32)
+        if q.ndim == 1:
+            q = q[None]
+        if q.ndim != 2 or q.shape[1] != self.dim:
+            raise ValueError(f"index {self.path}: queries must be (M, {self.dim}) descriptors, got {q.shape}")
+        _check_finite(q, "query descriptors")
+        return np.ascontiguousarray(self.packing.pack(q) if self.packing is not None else q)
+
+    def shortlist(self, q: np.ndarray, size: int) -> np.ndarray:
+        """(M, stored_dim) prepared queries -> (M, size) candidate rows from FAISS (-1 where fewer)."""
+        return self._faiss.search(q, int(min(size, len(self))))[1]
+
+    def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Top-k of (M, dim) descriptors -> exact L2 distances (M, k) float32 (not squared), rows (M, k) int64.
+
+        Ties are broken by row. Rows missing from a short shortlist (rare: IVF with few probes) are -1
+        with distance inf."""
+        q = self.prepare_queries(queries)
+        k = int(min(k, len(self)))
+        cand = self.shortlist(q, max(k, int(self.spec.rerank)))
+        return self.rerank(q, cand, k)
+
+    def rerank(self, q: np.ndarray, cand: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Exact re-ranking of candidate rows (M, L) against the memory-mapped vectors -> top k."""
+        cand = np.sort(np.where(cand < 0, np.iinfo(np.int64).max, cand), axis=1)  # row order: ties by row
+        valid = cand != np.iinfo(np.int64).max
+        rows = np.where(valid, cand, 0)
+        x = self.vectors[rows.ravel()].reshape(*rows.shape, self.stored_dim)
+        d = np.sqrt(np.square(x - q[:, None, :]).sum(-1, dtype=np.float64)).astype(np.float32)
+        d[~valid] = np.inf
+        order = np.argsort(d, axis=1, kind="stable")[:, :k]
+        self._touched_bytes += x.nbytes
+        if self._touched_bytes > self.spec.resident_budget_mb * 2**20:
+            drop_resident_pages(self.vectors)
+            self._touched_bytes = 0
+        idx = np.take_along_axis(np.where(valid, cand, -1), order, axis=1)
+        return np.take_along_axis(d, order, axis=1), idx
+
+    def descriptors(self, rows: np.ndarray) -> np.ndarray:
+        """Full (len(rows), dim) float32 descriptors of map rows (unpacked when packed)."""
+        x = np.asarray(self.vectors[np.asarray(rows, np.int64)], np.float32)
+        return self.packing.unpack(x) if self.packing is not None else x
+
+
+def _read_meta(path: Path) -> dict:
+    jp = path / INDEX_JSON
+    if not jp.is_file():
+        found = sorted(p.name for p in path.iterdir()) if path.is_dir() else "no such folder"
+        raise IndexFileError(f"index {jp}: missing (written last by MapIndex.build); found {found}")
+    try:
+        meta = json.loads(jp.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise IndexFileError(f"index {jp}: not valid JSON ({e})") from e
+    if not isinstance(meta, dict) or meta.get("format_version") != INDEX_FORMAT_VERSION:
+        got = meta.get("format_version") if isinstance(meta, dict) else type(meta).__name__
+        raise IndexFileError(f"index {jp}: format_version {got}, expected {INDEX_FORMAT_VERSION}")
+    missing = [k for k in ("kind", "spec", "dim", "stored_dim", "num_vectors", "vectors_file") if k not in meta]
+    if missing:
+        raise IndexFileError(f"index {jp}: lacks the key(s) {missing}")
+    return meta
