@@ -1,18 +1,27 @@
-"""Inference: checkpoint loading, maps, the :class:`Localizer` (retrieval, pose, confidence), export."""
+"""Inference: checkpoint loading, maps, the :class:`Localizer` (retrieval, pose, confidence), export.
 
-from bevpr.inference.checkpoint import LoadedModel, load_checkpoint, load_place_model
-from bevpr.inference.errors import CheckpointError, LocalizeError, MapMismatchError
-from bevpr.inference.localizer import LocalizationResult, Localizer
-from bevpr.inference.map import LocalizationMap
+The names below are imported on first use (PEP 562), so ``bevpr.inference.index`` (numpy + FAISS) can
+be used without importing torch: a process that only searches a map stays small.
+"""
 
-__all__ = [
-    "CheckpointError",
-    "LoadedModel",
-    "LocalizationMap",
-    "LocalizationResult",
-    "LocalizeError",
-    "Localizer",
-    "MapMismatchError",
-    "load_checkpoint",
-    "load_place_model",
-]
+from importlib import import_module
+
+_EXPORTS = {
+    "CheckpointError": "errors",
+    "LocalizeError": "errors",
+    "MapMismatchError": "errors",
+    "LoadedModel": "checkpoint",
+    "load_checkpoint": "checkpoint",
+    "load_place_model": "checkpoint",
+    "LocalizationResult": "localizer",
+    "Localizer": "localizer",
+    "LocalizationMap": "map",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(f"bevpr.inference.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'bevpr.inference' has no attribute '{name}'")
