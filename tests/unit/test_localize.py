@@ -204,7 +204,7 @@ def test_map_save_load_round_trip(loc, ckpt, tmp_path):
     batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
     before = loc.localize(batch, top_k=4)
     path = loc.save_map(tmp_path / "map")
-    assert (path / "map.npz").is_file() and (path / "map.json").is_file()
+    assert (path / "map.json").is_file() and len(list(path.glob("places-*.npz"))) == 1
     other = Localizer.from_checkpoint(ckpt)
     other.load_map(path)
     after = other.localize(batch, top_k=4)
@@ -220,7 +220,7 @@ def test_map_save_load_round_trip(loc, ckpt, tmp_path):
         np.testing.assert_array_equal(a.db_indices, b.db_indices)
         assert abs(math.degrees(wrap_to_pi(a.heading - b.heading))) < 0.5
     # a corrupt npz is detected
-    (path / "map.npz").write_bytes(b"garbage")
+    next(path.glob("places-*.npz")).write_bytes(b"garbage")
     with pytest.raises(LocalizeError, match="does not match map.json"):
         LocalizationMap.load(path)
 

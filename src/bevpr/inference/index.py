@@ -234,10 +234,12 @@ class MapIndex:
         vec_path, fi_path = path / f"vectors-{token}.f32", path / f"index-{token}.faiss"
         t0 = time.perf_counter()
         h, n = hashlib.sha1(), 0
+        bar = tqdm(total=total, unit="place", unit_scale=True, disable=not progress, desc=f"index {path.name}")
         try:
-            with open(vec_path, "wb") as f:
-                for chunk in tqdm(chunks, total=total, unit="vec", unit_scale=True, disable=not progress, desc="map"):
+            with open(vec_path, "wb") as f, bar:
+                for chunk in chunks:
                     x = np.asarray(chunk, np.float32)
+                    bar.update(len(x))
                     dim = dim or (x.shape[1] if x.ndim == 2 else None)
                     if x.ndim != 2 or x.shape[1] != dim:
                         raise ValueError(f"{source}: expected (N, {dim}) descriptors, got a chunk of shape {x.shape}")

@@ -5,7 +5,7 @@ Python API (no Lightning, no training data needed)::
     from bevpr.inference import Localizer
     loc = Localizer.from_checkpoint("outputs/train/.../checkpoints/best.ckpt")   # or the run folder
     loc.build_map(dataset_root, "db", region="test")      # embeds the database session
-    loc.save_map("maps/db_test")                          # maps/db_test/{map.npz,map.json}
+    loc.save_map("maps/db_test")                          # maps/db_test/map.json (+ index, places)
     results = loc.localize(batch)                         # a sample or a batch (batch keys, docs/design.md)
     results[0].position, results[0].heading               # map position (x, y) m; heading rad
 
@@ -34,7 +34,9 @@ from bevpr.data.format import PlaceDatasetError, read_dataset
 from bevpr.geometry.transforms import wrap_angle
 from bevpr.inference.checkpoint import LoadedModel, descriptor_dim, load_place_model, model_fingerprint
 from bevpr.inference.errors import LocalizeError, MapMismatchError
+from bevpr.inference.index import IndexSpec
 from bevpr.inference.map import LocalizationMap
+from bevpr.inference.packing import packing_for_model
 
 log = logging.getLogger(__name__)
 
@@ -187,10 +189,13 @@ class Localizer:
         batch_size: int = 16,
         num_workers: int = 0,
         max_polar_bytes: int = 1 << 30,
+        index: IndexSpec | None = None,
     ) -> LocalizationMap:
         """Embed the frames of a database ``session`` (of ``region``, or all), keeping positions, yaws,
         frame ids and the polar BEVs as float16 (``polar="store"``), none (``"recompute"``), or whichever
-        fits ``max_polar_bytes`` (``"auto"``). Becomes this localizer's map and is returned."""
+        fits ``max_polar_bytes`` (``"auto"``). ``index``: how the map is searched (None: exact flat; DFT
+        descriptors are packed losslessly). Becomes this localizer's map and is returned. The map is held
+        in memory: for maps beyond ~10^5 places stream it to disk with :func:`~bevpr.inference.map_store.stream_map`."""
         if polar not in ("auto", "store", "recompute"):
             raise ValueError(f"build_map: polar must be 'auto', 'store' or 'recompute', got '{polar}'")
         ds = self.dataset(dataset_root, session, region)
@@ -223,6 +228,8 @@ class Localizer:
             fingerprint=fp,
             polar=np.concatenate(polars) if store else None,
             meta={"checkpoint": self.checkpoint_path},
+            index_spec=index,
+            packing=packing_for_model(self.model),
         )
         m.validate(f"map of {dataset_root}/{session}")
         self.map, self._map_dataset = m, ds
