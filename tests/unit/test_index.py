@@ -185,4 +185,4 @@ def test_spec_from_config_names_bad_keys():
         IndexSpec.from_config({"kind": "ivf_pq", "nprob": 4})
     with pytest.raises(ValueError, match="index.kind: 'annoy' is not one of flat|hnsw|ivf_pq"):
         IndexSpec(kind="annoy")
-    assert IndexSpec(kind="ivf_pq").factory(144, 1_000_000) == "IVF4096_HNSW32,PQ36x8"
+    assert IndexSpec(kind="ivf_pq").factory(144, 1_000_000) == "IVF2048_HNSW32,PQ36x8"

@@ -56,7 +56,7 @@ class IndexSpec:
 
     kind: flat | hnsw | ivf_pq. rerank: shortlist size re-ranked exactly (at least the k asked for).
     hnsw_m: graph degree; ef_construction / ef_search: HNSW beam widths; hnsw_storage: flat | sq8 | pq.
-    nlist: IVF cells (null: about 4 sqrt(N), a power of two); nprobe: cells visited per query.
+    nlist: IVF cells (null: about 2 sqrt(N), a power of two); nprobe: cells visited per query.
     pq_m: bytes per product-quantized code (null: stored_dim / 4 rounded to a divisor); pq_nbits: 8.
     train_size: vectors sampled to train k-means / PQ. chunk_size: vectors per streamed batch.
     threads: FAISS threads (null: FAISS's default). resident_budget_mb: re-rank pages kept mapped.
@@ -111,7 +111,7 @@ class IndexSpec:
     def nlist_for(self, n: int) -> int:
         if self.nlist:
             return int(self.nlist)
-        return int(min(max(2 ** round(np.log2(4 * np.sqrt(max(n, 1)))), 16), 65536))
+        return int(min(max(2 ** round(np.log2(2 * np.sqrt(max(n, 1)))), 16), 65536))
 
 
 def _small_map_fallback(spec: IndexSpec, n: int) -> IndexSpec:

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from bevpr.inference.bev_projection import BEVProjection
 from bevpr.inference.errors import LocalizeError
 from bevpr.inference.index import IndexSpec, MapIndex
 from bevpr.inference.map_store import MAP_STORE_VERSION, MapBatch, MapDescriptors, read_map, write_map
@@ -26,7 +27,7 @@ from bevpr.inference.packing import DFTPacking
 MAP_FORMAT_VERSION = 1
 MAP_NPZ = "map.npz"
 MAP_JSON = "map.json"
-_META_KEYS = (
+_META_KEYS = (  # the json's own keys; anything else is carried in LocalizationMap.meta
     "format_version",
     "session",
     "region",
@@ -44,6 +45,23 @@ _META_KEYS = (
 )
 
 
+def bev_projection_arrays(proj: BEVProjection) -> dict[str, np.ndarray]:
+    """A BEV projection as npz arrays (``bev_mean`` (C,), ``bev_basis`` (C, d), ``bev_explained`` ())."""
+    return {
+        "bev_mean": proj.mean.astype(np.float32),
+        "bev_basis": proj.basis.astype(np.float32),
+        "bev_explained": np.float64(proj.explained),
+    }
+
+
+def bev_projection_from_arrays(arrays: dict, meta: dict) -> BEVProjection | None:
+    """Pops the projection's arrays (see :func:`bev_projection_arrays`) -> BEVProjection, or None."""
+    if "bev_mean" not in arrays:
+        return None
+    explained = arrays.pop("bev_explained", meta.get("bev_explained_variance", 1.0))
+    return BEVProjection(arrays.pop("bev_mean"), arrays.pop("bev_basis"), float(explained))
+
+
 @dataclass
 class LocalizationMap:
     """Embedded database frames. Arrays (N, ...) aligned.
@@ -56,7 +74,8 @@ class LocalizationMap:
         frames: (N,) int64, row of the session's frames table.
         polar: (N, C, R, S) float16 polar BEVs when stored, else None (recomputed from
             ``dataset_root`` / ``session`` / ``frames`` for the candidates only).
-        bev: (N, ...) float16 compact BEV per place for pose estimation (memory-mapped when loaded), or None.
+        bev: (N, d, X, Y) float16 Cartesian BEVs projected by ``bev_projection`` (for metric pose; 32 KB a
+            place at 16 x 32 x 32), memory-mapped when loaded, or None.
         index_spec: how :attr:`index` searches (:class:`~bevpr.inference.index.IndexSpec`; None: exact flat).
         packing: lossless DFT descriptor packing the index stores (``packing_for_model``), or None.
         descriptors of a loaded map are a :class:`~bevpr.inference.map_store.MapDescriptors` view.
@@ -72,8 +91,9 @@ class LocalizationMap:
     dataset_root: str
     fingerprint: dict
     polar: np.ndarray | None = None
-    meta: dict = field(default_factory=dict)
     bev: np.ndarray | None = None
+    bev_projection: BEVProjection | None = None
+    meta: dict = field(default_factory=dict)
     index_spec: IndexSpec | None = None
     packing: DFTPacking | None = None
     side_arrays: dict = field(default_factory=dict)
@@ -111,6 +131,8 @@ class LocalizationMap:
         side = dict(self.side_arrays)
         if self.polar is not None:
             side["polar"] = self.polar.astype(np.float16)
+        if self.bev_projection is not None:
+            side.update(bev_projection_arrays(self.bev_projection))
         header = {
             "session": self.session,
             "region": self.region,
@@ -158,6 +180,8 @@ class LocalizationMap:
             dataset_root=meta["dataset_root"],
             fingerprint=meta["fingerprint"],
             polar=arrays.get("polar"),
+            bev=arrays.get("bev"),
+            bev_projection=bev_projection_from_arrays(arrays, meta) if "bev" in arrays else None,
             meta={k: v for k, v in meta.items() if k not in _META_KEYS},
         )
         m.validate(str(npz))
@@ -167,6 +191,8 @@ class LocalizationMap:
     def _load_store(cls, path: Path, meta: dict) -> LocalizationMap:
         parts = read_map(path, meta)
         arrays, index = parts["arrays"], parts["index"]
+        if parts["bev"] is not None and "bev_mean" not in arrays:
+            raise LocalizeError(f"map {path}: has BEVs but no BEV projection (bev_mean, bev_basis) in its npz")
         m = cls(
             descriptors=MapDescriptors(index),
             positions=arrays.pop("positions"),
@@ -180,6 +206,7 @@ class LocalizationMap:
             polar=arrays.pop("polar", None),
             meta={k: v for k, v in meta.items() if k not in _META_KEYS},
             bev=parts["bev"],
+            bev_projection=bev_projection_from_arrays(arrays, meta),
             index_spec=index.spec,
             packing=index.packing,
             side_arrays=arrays,

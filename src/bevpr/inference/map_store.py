@@ -24,7 +24,7 @@ import io
 import json
 import secrets
 import shutil
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -95,7 +95,7 @@ def write_map(
     header: dict,
     spec: IndexSpec | None = None,
     packing: DFTPacking | None = None,
-    side_arrays: dict[str, np.ndarray] | None = None,
+    side_arrays: dict[str, np.ndarray] | Callable[[], dict[str, np.ndarray]] | None = None,
     total: int | None = None,
     progress: bool = True,
 ) -> Path:
@@ -103,7 +103,8 @@ def write_map(
 
     ``header``: session, region, dataset_root, fingerprint (model fingerprint: ``descriptor_dim`` is
     checked against the descriptors) and any extra metadata. ``side_arrays``: arrays saved in the npz
-    (e.g. ``polar`` (N, C, R, S) float16, or a BEV projection's mean / basis). Bad input (non-finite
+    (e.g. ``polar`` (N, C, R, S) float16, or a BEV projection's mean / basis), or a callable giving
+    them once every batch has been consumed. Bad input (non-finite
     values, mismatched lengths, an empty map, descriptors of another width) is a ValueError naming the
     key and row; nothing of this save remains, and the previous map at ``path`` is kept."""
     path = Path(path)
@@ -145,7 +146,7 @@ def write_map(
         arrays = {k: np.concatenate(v) for k, v in small.items()}
         arrays["positions"] = arrays["positions"].astype(np.float64).reshape(-1, 2)
         arrays["yaws"] = arrays["yaws"].astype(np.float64)
-        arrays.update(side_arrays or {})
+        arrays.update((side_arrays() if callable(side_arrays) else side_arrays) or {})
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         data = buf.getvalue()
@@ -229,46 +230,3 @@ def read_map(path: str | Path, meta: dict) -> dict:
             raise LocalizeError(f"map {bp}: expected {int(np.prod(shape)) * 2} bytes of float16 {shape}, found {got}")
         bev = np.memmap(bp, np.float16, "r", shape=shape)
     return {"arrays": arrays, "index": index, "bev": bev}
-
-
-def stream_map(
-    localizer,
-    dataset_root: str | Path,
-    session: str,
-    path: str | Path,
-    region: str | None = None,
-    index: IndexSpec | None = None,
-    bev_fn=None,
-    batch_size: int = 16,
-    num_workers: int = 0,
-    progress: bool = True,
-) -> Path:
-    """Embed a database session with a :class:`~bevpr.inference.localizer.Localizer` batch by batch straight
-    into a map folder at ``path`` (memory: one batch plus the index). ``bev_fn(outputs) -> (B, ...)``
-    gives the compact BEV kept per place (None: none); ``index`` the index kind and settings (None:
-    exact flat); DFT descriptors are packed losslessly. Load it with ``localizer.load_map(path)``."""
-    from bevpr.inference.packing import packing_for_model
-
-    ds = localizer.dataset(dataset_root, session, region)
-    split, sess = ds.split, ds.split.sessions[0]
-    frame_ids = np.array([sess.frames[i].frame_id for i in split.frame], np.int64)
-
-    def batches() -> Iterator[MapBatch]:
-        s = 0
-        for batch in localizer._loader(ds, batch_size, num_workers):
-            out = localizer.embed(batch)
-            d = out["descriptor"].cpu().numpy()
-            e = s + len(d)
-            bev = None if bev_fn is None else np.asarray(bev_fn(out))
-            yield MapBatch(d, split.xy[s:e], split.yaw[s:e], frame_ids[s:e], split.frame[s:e], bev)
-            s = e
-
-    header = {
-        "session": session,
-        "region": region,
-        "dataset_root": str(Path(dataset_root).resolve()),
-        "fingerprint": localizer.fingerprint(),
-        "checkpoint": localizer.checkpoint_path,
-    }
-    packing = packing_for_model(localizer.model)
-    return write_map(path, batches(), header, index, packing, total=len(ds), progress=progress)
