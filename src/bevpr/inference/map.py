@@ -38,10 +38,7 @@ _META_KEYS = (  # the json's own keys; anything else is carried in LocalizationM
     "npz_sha1",
     "files",
     "places_sha1",
-    "index_kind",
-    "descriptor_packing",
     "bev_shape",
-    "bev_bytes_per_place",
 )
 
 
@@ -191,8 +188,6 @@ class LocalizationMap:
     def _load_store(cls, path: Path, meta: dict) -> LocalizationMap:
         parts = read_map(path, meta)
         arrays, index = parts["arrays"], parts["index"]
-        if parts["bev"] is not None and "bev_mean" not in arrays:
-            raise LocalizeError(f"map {path}: has BEVs but no BEV projection (bev_mean, bev_basis) in its npz")
         m = cls(
             descriptors=MapDescriptors(index),
             positions=arrays.pop("positions"),
