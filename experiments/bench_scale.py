@@ -235,8 +235,9 @@ INDEXES = {
         "sweep": [{"nprobe": p, "rerank": r} for r in (32, 128) for p in (4, 8, 16, 32, 64)],
     },
     "hnsw": {
-        "spec": {"kind": "hnsw", "hnsw_storage": "pq", "pq_m": 36, "hnsw_m": 16, "ef_construction": 40},
-        "sweep": [{"ef_search": e, "rerank": 64} for e in (16, 32, 64, 128)],
+        # M = 8, ef_construction = 32: the graph build is the costliest step here (~ M x ef_construction)
+        "spec": {"kind": "hnsw", "hnsw_storage": "pq", "pq_m": 36, "hnsw_m": 8, "ef_construction": 32},
+        "sweep": [{"ef_search": e, "rerank": 64} for e in (16, 32, 64, 128, 256)],
     },
 }
 
@@ -256,7 +257,8 @@ def _count(mask: np.ndarray) -> dict:
     return {"k": k, "n": n, "rate": round(k / max(n, 1), 4), "ci95": wilson(k, n)}
 
 
-def _worker(cmd: str, args, **kw) -> dict:
+def _start(cmd: str, args, **kw) -> tuple:
+    """Start a worker process -> (process, its report file, load average at the start)."""
     report = Path(args.work) / f"{cmd}_{kw['name']}.json"
     argv = [sys.executable, __file__, cmd, "--data", args.data, "--index", kw["index"], "--report", str(report)]
     argv += ["--threads", str(args.threads), "--single", str(kw.get("single", args.single))]
@@ -264,9 +266,18 @@ def _worker(cmd: str, args, **kw) -> dict:
         if key in kw:
             argv += [f"--{key.replace('_', '-')}", kw[key]]
     env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE", PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
-    load = os.getloadavg()
-    subprocess.run(argv, check=True, env=env)
+    return subprocess.Popen(argv, env=env), report, os.getloadavg()
+
+
+def _finish(job: tuple) -> dict:
+    proc, report, load = job
+    if proc.wait() != 0:
+        raise SystemExit(f"worker {proc.args[2]} {report.stem} failed (exit {proc.returncode})")
     return {**json.loads(report.read_text()), "loadavg_before": load, "loadavg_after": os.getloadavg()}
+
+
+def _worker(cmd: str, args, **kw) -> dict:
+    return _finish(_start(cmd, args, **kw))
 
 
 def run(args) -> None:
@@ -297,10 +308,24 @@ def run(args) -> None:
         "indexes": {},
     }
     exact = None
-    for name in args.indexes.split(","):
+    names = args.indexes.split(",")
+    # the builds run side by side (CPU is shared with other users: parallel processes get more of it); the
+    # queries run one index at a time, possibly while a longer build is still running (recorded per index)
+    builds = {
+        n: _start(
+            "_build",
+            args,
+            name=n,
+            index=str(Path(args.work) / f"index_{n}"),
+            config=json.dumps({**INDEXES[n], "packing": PACKING}),
+        )
+        for n in names
+    }
+    for name in names:
         cfg = INDEXES[name]
         index_dir = str(Path(args.work) / f"index_{name}")
-        build = _worker("_build", args, name=name, index=index_dir, config=json.dumps({**cfg, "packing": PACKING}))
+        build = _finish(builds[name])
+        build["builds_running_during_queries"] = [n for n, b in builds.items() if b[0].poll() is None]
         prefix = str(Path(args.work) / name)
         query = _worker(
             "_query",
@@ -364,6 +389,12 @@ def write_results(results: dict, out: Path) -> None:
                 f"| {r['query']['loadavg_before'][0]:.1f} -> {r['query']['loadavg_after'][0]:.1f} |"
             )
     lines += [
+        "",
+        "The builds ran side by side; builds still running while an index was queried: "
+        + ", ".join(
+            f"{n}: {r['build']['builds_running_during_queries'] or 'none'}" for n, r in results["indexes"].items()
+        )
+        + ".",
         "",
         "Peak RSS while querying (VmHWM, MB): "
         + ", ".join(
