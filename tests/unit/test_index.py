@@ -186,3 +186,13 @@ def test_spec_from_config_names_bad_keys():
     with pytest.raises(ValueError, match="index.kind: 'annoy' is not one of flat|hnsw|ivf_pq"):
         IndexSpec(kind="annoy")
     assert IndexSpec(kind="ivf_pq").factory(144, 1_000_000) == "IVF2048_HNSW32,PQ36x8"
+
+
+@pytest.mark.parametrize("name", ["flat", "hnsw", "ivf_pq"])
+def test_index_config_group_matches_the_spec(name):
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.to_container(OmegaConf.load(Path(__file__).parents[2] / "conf" / "index" / f"{name}.yaml"))
+    assert IndexSpec.from_config(cfg).kind == name  # every key of the group is an IndexSpec field
