@@ -287,7 +287,10 @@ def run(args) -> None:
     args.work = str(data / "work")
     Path(args.work).mkdir(exist_ok=True)
     n_real = info["real_map_frames"]
-    q_xy, db_xy, test = meta["query_xy"], meta["db_xy"], meta["query_regions"] == "test"
+    q_xy, db_xy = meta["query_xy"], meta["db_xy"]
+    # as the evaluation does: queries without any map frame within the radius are left out of R@1
+    has_pos = np.linalg.norm(q_xy[:, None] - db_xy[None], axis=-1).min(axis=1) <= args.radius
+    test = meta["query_regions"] == "test"
 
     def correct(top1: np.ndarray) -> np.ndarray:
         real = top1 < n_real
@@ -304,7 +307,11 @@ def run(args) -> None:
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "faiss_threads": args.threads},
         "data": info,
         "radius_m": args.radius,
-        "r1_exact_real_map_only": {"all": _count(correct(map_only)), "test": _count(correct(map_only)[test])},
+        "r1_exact_real_map_only": {
+            "all": _count(correct(map_only)[has_pos]),
+            "test": _count(correct(map_only)[has_pos & test]),
+        },
+        "queries_without_map_frame_within_radius": int((~has_pos).sum()),
         "indexes": {},
     }
     exact = None
@@ -338,13 +345,17 @@ def run(args) -> None:
         )
         for row in query["settings"]:
             ids = np.load(f"{prefix}_{row['tag']}_ids.npy")
+            dist = np.load(f"{prefix}_{row['tag']}_dist.npy")
             if name == "flat":
-                exact = ids
+                exact, exact_dist = ids, dist
             ok = correct(ids[:, 0])
-            row["r1"] = {"all": _count(ok), "test": _count(ok[test])}
+            row["r1"] = {"all": _count(ok[has_pos]), "test": _count(ok[has_pos & test])}
             if exact is not None:
-                ok_exact = correct(exact[:, 0])
-                row["top1_equals_exact"] = _count(ids[:, 0] == exact[:, 0])
+                ok, ok_exact = ok & has_pos, correct(exact[:, 0]) & has_pos
+                same = ids[:, 0] == exact[:, 0]
+                row["top1_equals_exact"] = _count(same)
+                # re-ranked distances are exact: where the top-1 agrees, so does its distance
+                row["top1_distance_max_abs_diff_vs_exact"] = float(np.abs(dist[same, 0] - exact_dist[same, 0]).max())
                 row["r1_discordant_vs_exact"] = {
                     "exact_only": int((ok_exact & ~ok).sum()),
                     "index_only": int((ok & ~ok_exact).sum()),
@@ -368,7 +379,8 @@ def write_results(results: dict, out: Path) -> None:
         f"Places: {d['real_map_frames']} real map frames (db), {d['other_town_frames']} frames of another town, "
         f"{d['places'] - d['real_map_frames'] - d['other_town_frames']:,} distractors (see the script's docstring); "
         f"{d['queries']} queries (the query session). Model: `{d['checkpoint']}` (epoch {d.get('checkpoint_epoch')}).",
-        f"R@1: top-1 is a real map frame within {results['radius_m']} m; exact search over the real map only: "
+        f"R@1: top-1 is a real map frame within {results['radius_m']} m, over the queries with one within it "
+        f"({results['queries_without_map_frame_within_radius']} without are left out); exact search over the real map only: "
         f"{_fmt(results['r1_exact_real_map_only']['all'])} (test region {_fmt(results['r1_exact_real_map_only']['test'])}).",
         "",
         "| index | setting | single ms median / p90 | single CPU ms | batched ms/query (200) | RSS MB (anon + file) "
