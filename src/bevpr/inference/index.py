@@ -184,7 +184,10 @@ class MapIndex:
                 "index_sha1": _sha1(fi_path) if spec.kind != "flat" else None,
                 "build_seconds": round(time.perf_counter() - t0, 3),
             }
-            old = _read_meta(path) if (path / INDEX_JSON).is_file() else None
+            try:  # the index this one replaces (a corrupt one is simply replaced)
+                old = _read_meta(path) if (path / INDEX_JSON).is_file() else None
+            except IndexFileError:
+                old = None
             _atomic_write(path / INDEX_JSON, lambda p: p.write_text(json.dumps(meta, indent=1)))
         except BaseException:
             vec_path.unlink(missing_ok=True)
