@@ -136,7 +136,10 @@ def write_map(
             n += len(b.descriptors)
             yield b.descriptors
 
-    old = _read_json(path) if (path / MAP_JSON).is_file() else None
+    try:  # the map this one replaces (its files are removed after the commit; a corrupt one is replaced)
+        old = _read_json(path) if (path / MAP_JSON).is_file() else None
+    except LocalizeError:
+        old = None
     try:
         index = MapIndex.build(
             path / names["index"], descriptors(), spec, packing, dim=dim, total=total, progress=progress, source=source
