@@ -19,8 +19,9 @@ Queries are every frame of the ``query`` session (another season and time of day
 way). Exact search over all N places (``flat``) is the reference: "agreement" is how often an index's
 top-1 is the exact top-1, and R@1 counts a top-1 that is a real map frame within ``radius`` metres.
 
-Each index runs in its own process (so resident memory is the index's), with FAISS on ``--threads``
-threads and ``OMP_WAIT_POLICY=PASSIVE`` (the machine is shared). Reported per setting: single-query
+Each index is built in its own process (``nice -n 5``; the builds run side by side) and queried in a
+fresh one (so resident memory is the index's), one index at a time, with FAISS on ``--threads`` threads
+and ``OMP_WAIT_POLICY=PASSIVE`` (the machine is shared). Reported per setting: single-query
 latency (median / p90 wall, mean CPU), batched latency (batches of 200), RSS (VmRSS, split into
 anonymous and file-backed pages), peak RSS, build time, agreement and R@1 with 95% Wilson intervals,
 and the load average before and after.
@@ -266,13 +267,15 @@ def _start(cmd: str, args, **kw) -> tuple:
         if key in kw:
             argv += [f"--{key.replace('_', '-')}", kw[key]]
     env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE", PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
+    if cmd == "_build":  # long jobs yield to the other users of the machine; the short timed queries do not
+        argv = ["nice", "-n", "5", *argv]
     return subprocess.Popen(argv, env=env), report, os.getloadavg()
 
 
 def _finish(job: tuple) -> dict:
     proc, report, load = job
     if proc.wait() != 0:
-        raise SystemExit(f"worker {proc.args[2]} {report.stem} failed (exit {proc.returncode})")
+        raise SystemExit(f"worker {report.stem} failed (exit {proc.returncode})")
     return {**json.loads(report.read_text()), "loadavg_before": load, "loadavg_after": os.getloadavg()}
 
 
