@@ -144,7 +144,7 @@ def run_localization(cfg: DictConfig) -> dict:
         reused = True
         _apply_search_settings(m, index_cfg, map_path)
     else:
-        bev_dims = int(cfg.pose.get("bev_dims", 16)) if cfg.get("pose") is not None else 16
+        bev_dims = int(cfg.pose.get("bev_dims", 8)) if cfg.get("pose") is not None else 8
         stream = bool(cfg.map.get("stream", False))
         if stream and not map_path:
             raise LocalizeError("map.stream=true writes the map while it is built and needs map.path")
