@@ -71,8 +71,8 @@ class LocalizationMap:
         frames: (N,) int64, row of the session's frames table.
         polar: (N, C, R, S) float16 polar BEVs when stored, else None (recomputed from
             ``dataset_root`` / ``session`` / ``frames`` for the candidates only).
-        bev: (N, d, X, Y) float16 Cartesian BEVs projected by ``bev_projection`` (for metric pose; 32 KB a
-            place at 16 x 32 x 32), memory-mapped when loaded, or None.
+        bev: (N, d, X, Y) float16 Cartesian BEVs projected by ``bev_projection`` (for metric pose; 16 KB a
+            place at 8 x 32 x 32), memory-mapped when loaded, or None.
         index_spec: how :attr:`index` searches (:class:`~bevpr.inference.index.IndexSpec`; None: exact flat).
         packing: lossless DFT descriptor packing the index stores (``packing_for_model``), or None.
         descriptors of a loaded map are a :class:`~bevpr.inference.map_store.MapDescriptors` view.

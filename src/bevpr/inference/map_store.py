@@ -13,8 +13,8 @@ deleted after the commit. Building (:func:`write_map`) keeps one batch in memory
 FAISS structure), so a map's size is bounded by disk, not RAM.
 
 The compact BEV is what pose estimation reads for the candidates of a query: ``bev_bytes_per_place``
-in ``map.json`` states its size (e.g. a 16-channel projection of a 32 x 32 Cartesian BEV in float16:
-16 x 32 x 32 x 2 B = 32 KB a place).
+in ``map.json`` states its size (e.g. an 8-channel projection of a 32 x 32 Cartesian BEV in float16:
+8 x 32 x 32 x 2 B = 16 KB a place).
 """
 
 from __future__ import annotations
