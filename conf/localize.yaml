@@ -7,6 +7,7 @@
 defaults:
   - pose: bev               # bev: metric x, y, yaw from the BEV | none: map frame position + polar heading
   - sequence: none          # none | hmm (temporal filter over consecutive query frames)
+  - index: flat             # flat (exact) | hnsw | ivf_pq: how the map is searched (approximate ones for 10^5..10^6 places)
   - _self_
 
 checkpoint: ???            # a training checkpoint (.ckpt) or a training run folder (uses checkpoints/best.ckpt)
@@ -16,8 +17,9 @@ map:
   root: null               # dataset root (prepared place dataset); null: the checkpoint's data config (+ data.* below)
   session: ???             # database session, e.g. db
   region: null             # train | val | test | buffer; null: every frame of the session
-  path: null               # folder to save the built map to (map.npz + map.json), or to load it from when present
+  path: null               # folder to save the built map to (map.json + index + places), or to load it from when present
   rebuild: false           # ignore a map already at map.path
+  stream: false            # true: write the map to map.path batch by batch while it is built (bounded memory: large maps)
   polar: auto              # polar BEVs for the retrieval-only heading: store | recompute | auto (pose=bev: recompute)
 query:
   root: null               # null: map.root

@@ -17,6 +17,7 @@ API); its names are re-exported here for compatibility.
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -32,11 +33,14 @@ from bevpr.geometry.transforms import wrap_angle as wrap_to_pi
 from bevpr.inference.checkpoint import load_checkpoint, model_fingerprint, weights_hash
 from bevpr.inference.confidence import ConfidenceModel
 from bevpr.inference.errors import CheckpointError, LocalizeError, MapMismatchError
+from bevpr.inference.index import IndexSpec
 from bevpr.inference.localizer import LocalizationResult, Localizer
 from bevpr.inference.map import MAP_JSON, LocalizationMap
 from bevpr.inference.pose import PoseConfig
 from bevpr.inference.sequence import SequenceConfig, apply_choice, filter_sequence
 from bevpr.reporting.localization import plot_trajectory, query_records, write_results_csv, write_results_json
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "CheckpointError",
@@ -92,6 +96,21 @@ def _localize(loc: Localizer, root, session, region, cfg: DictConfig, seq: Seque
     return results, ds, pos_err, head_err
 
 
+def _apply_search_settings(m, index_cfg: dict, map_path) -> None:
+    """A loaded map keeps the index it was built with; the ``index`` group's search-time settings apply to it."""
+    kind = index_cfg.get("kind", "flat")
+    if kind != m.index.spec.kind:
+        log.warning(
+            "map %s holds a %s index; index=%s applies to maps built from now on (map.rebuild=true rebuilds it)",
+            map_path,
+            m.index.spec.kind,
+            kind,
+        )
+        return
+    keys = ("rerank", "ef_search", "nprobe", "threads")
+    m.index.configure(**{k: index_cfg[k] for k in keys if index_cfg.get(k) is not None})
+
+
 def run_localization(cfg: DictConfig) -> dict:
     """The CLI's work, from a composed ``localize`` config; returns the summary. Every output file is
     written atomically after all the work is done (a failure leaves none half-written)."""
@@ -109,6 +128,11 @@ def run_localization(cfg: DictConfig) -> dict:
     query_root = _resolve_root(cfg.query.root, loc.cfg, data_override) if cfg.query.get("root") else map_root
     out_dir = Path(cfg.output_dir)
     map_path = cfg.map.get("path")
+    index_cfg = OmegaConf.to_container(cfg.index, resolve=True) if cfg.get("index") is not None else {}
+    try:
+        index_spec = IndexSpec.from_config(index_cfg)
+    except ValueError as e:
+        raise LocalizeError(str(e)) from e
     reused = False
     if map_path and (Path(map_path) / MAP_JSON).is_file() and not cfg.map.get("rebuild", False):
         m = loc.load_map(map_path)
@@ -118,8 +142,12 @@ def run_localization(cfg: DictConfig) -> dict:
                 f"map.region={cfg.map.region}; set map.rebuild=true or another map.path"
             )
         reused = True
+        _apply_search_settings(m, index_cfg, map_path)
     else:
         bev_dims = int(cfg.pose.get("bev_dims", 8)) if cfg.get("pose") is not None else 8
+        stream = bool(cfg.map.get("stream", False))
+        if stream and not map_path:
+            raise LocalizeError("map.stream=true writes the map while it is built and needs map.path")
         loc.build_map(
             map_root,
             cfg.map.session,
@@ -128,7 +156,10 @@ def run_localization(cfg: DictConfig) -> dict:
             batch_size=cfg.batch_size,
             num_workers=cfg.num_workers,
             bev_dims=bev_dims,
+            index=index_spec,
+            path=map_path if stream else None,
         )
+        reused = stream  # a streamed map is on disk already
     radius, max_head = float(cfg.success_radius), float(cfg.confidence.max_heading_deg)
     conf_model, calib = None, None
     if cfg.confidence.get("path"):

@@ -1,7 +1,9 @@
 """A localization map: embedded database frames (descriptors, poses, frame ids, optional BEVs) on disk.
 
-``<path>/map.npz`` holds the arrays, ``<path>/map.json`` the metadata, the model fingerprint and the
-npz's sha1; each is written atomically and the json last, so a folder without it is an incomplete map.
+Saved maps use the streamed store of :mod:`bevpr.inference.map_store` (``map.json`` written last, the
+descriptors in a :class:`~bevpr.inference.index.MapIndex` of the chosen kind, places in an npz, an
+optional compact BEV per place memory-mapped). Maps of the first format (``map.npz`` + ``map.json``)
+still load.
 """
 
 from __future__ import annotations
@@ -9,15 +11,18 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from bevpr.data.format import atomic_write_bytes
-from bevpr.evaluation.index import FlatL2Index
 from bevpr.inference.bev_projection import BEVProjection
 from bevpr.inference.errors import LocalizeError
+from bevpr.inference.index import IndexSpec, MapIndex
+from bevpr.inference.map_store import MAP_STORE_VERSION, MapBatch, MapDescriptors, read_map, write_map
+from bevpr.inference.packing import DFTPacking
 
 MAP_FORMAT_VERSION = 1
 MAP_NPZ = "map.npz"
@@ -31,7 +36,27 @@ _META_KEYS = (  # the json's own keys; anything else is carried in LocalizationM
     "polar_stored",
     "fingerprint",
     "npz_sha1",
+    "files",
+    "places_sha1",
+    "bev_shape",
 )
+
+
+def bev_projection_arrays(proj: BEVProjection) -> dict[str, np.ndarray]:
+    """A BEV projection as npz arrays (``bev_mean`` (C,), ``bev_basis`` (C, d), ``bev_explained`` ())."""
+    return {
+        "bev_mean": proj.mean.astype(np.float32),
+        "bev_basis": proj.basis.astype(np.float32),
+        "bev_explained": np.float64(proj.explained),
+    }
+
+
+def bev_projection_from_arrays(arrays: dict, meta: dict) -> BEVProjection | None:
+    """Pops the projection's arrays (see :func:`bev_projection_arrays`) -> BEVProjection, or None."""
+    if "bev_mean" not in arrays:
+        return None
+    explained = arrays.pop("bev_explained", meta.get("bev_explained_variance", 1.0))
+    return BEVProjection(arrays.pop("bev_mean"), arrays.pop("bev_basis"), float(explained))
 
 
 @dataclass
@@ -46,7 +71,11 @@ class LocalizationMap:
         frames: (N,) int64, row of the session's frames table.
         polar: (N, C, R, S) float16 polar BEVs when stored, else None (recomputed from
             ``dataset_root`` / ``session`` / ``frames`` for the candidates only).
-        bev: (N, d, X, Y) float16 Cartesian BEVs projected by ``bev_projection`` (for metric pose), or None.
+        bev: (N, d, X, Y) float16 Cartesian BEVs projected by ``bev_projection`` (for metric pose; 16 KB a
+            place at 8 x 32 x 32), memory-mapped when loaded, or None.
+        index_spec: how :attr:`index` searches (:class:`~bevpr.inference.index.IndexSpec`; None: exact flat).
+        packing: lossless DFT descriptor packing the index stores (``packing_for_model``), or None.
+        descriptors of a loaded map are a :class:`~bevpr.inference.map_store.MapDescriptors` view.
     """
 
     descriptors: np.ndarray
@@ -62,59 +91,60 @@ class LocalizationMap:
     bev: np.ndarray | None = None
     bev_projection: BEVProjection | None = None
     meta: dict = field(default_factory=dict)
-    _index: FlatL2Index | None = field(default=None, repr=False)
+    index_spec: IndexSpec | None = None
+    packing: DFTPacking | None = None
+    side_arrays: dict = field(default_factory=dict)
+    _index: MapIndex | None = field(default=None, repr=False)
+    _tmp: Any = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return len(self.descriptors)
 
     @property
-    def index(self) -> FlatL2Index:
+    def index(self) -> MapIndex:
+        """The search index (``search(queries (M, D), k) -> exact L2 distances (M, k), rows (M, k)``); for a
+        map not loaded from disk it is built on first use into a temporary folder."""
         if self._index is None:
-            self._index = FlatL2Index(self.descriptors.shape[1])
-            self._index.add(self.descriptors)
+            self._tmp = tempfile.TemporaryDirectory(prefix="bevpr-map-index-")
+            chunks = (self.descriptors[s : s + 65536] for s in range(0, len(self), 65536))
+            self._index = MapIndex.build(self._tmp.name, chunks, self.index_spec, self.packing, progress=False)
         return self._index
 
-    def save(self, path: str | Path) -> Path:
-        """Write ``<path>/map.npz`` then ``<path>/map.json`` (metadata, fingerprint, npz hash), atomically."""
-        path = Path(path)
-        buf = io.BytesIO()
-        arrays = {
-            "descriptors": self.descriptors.astype(np.float32),
-            "positions": self.positions.astype(np.float64),
-            "yaws": self.yaws.astype(np.float64),
-            "frame_ids": self.frame_ids.astype(np.int64),
-            "frames": self.frames.astype(np.int64),
-        }
+    def save(self, path: str | Path, progress: bool = False) -> Path:
+        """Write the map folder (:func:`~bevpr.inference.map_store.write_map`; ``map.json`` last, the previous
+        map kept until then)."""
+        n, step = len(self), 65536
+        batches = (
+            MapBatch(
+                np.asarray(self.descriptors[s : s + step], np.float32),
+                self.positions[s : s + step],
+                self.yaws[s : s + step],
+                self.frame_ids[s : s + step],
+                self.frames[s : s + step],
+                None if self.bev is None else self.bev[s : s + step],
+            )
+            for s in range(0, n, step)
+        )
+        side = dict(self.side_arrays)
         if self.polar is not None:
-            arrays["polar"] = self.polar.astype(np.float16)
-        if self.bev is not None:
-            arrays["bev"] = self.bev.astype(np.float16)
-            arrays["bev_mean"] = self.bev_projection.mean.astype(np.float32)
-            arrays["bev_basis"] = self.bev_projection.basis.astype(np.float32)
-            self.meta["bev_explained_variance"] = float(self.bev_projection.explained)
-        np.savez(buf, **arrays)
-        data = buf.getvalue()
-        atomic_write_bytes(path / MAP_NPZ, data)
-        meta = {
-            "format_version": MAP_FORMAT_VERSION,
+            side["polar"] = self.polar.astype(np.float16)
+        if self.bev_projection is not None:
+            side.update(bev_projection_arrays(self.bev_projection))
+        header = {
             "session": self.session,
             "region": self.region,
             "dataset_root": self.dataset_root,
-            "num_frames": len(self),
-            "polar_stored": self.polar is not None,
             "fingerprint": self.fingerprint,
-            "npz_sha1": hashlib.sha1(data).hexdigest(),
             **{k: v for k, v in self.meta.items() if k not in _META_KEYS},
         }
-        atomic_write_bytes(path / MAP_JSON, json.dumps(meta, indent=1, sort_keys=True).encode())
-        return path
+        return write_map(path, batches, header, self.index_spec, self.packing, side, total=n, progress=progress)
 
     @classmethod
     def load(cls, path: str | Path) -> LocalizationMap:
         """Read a map written by :meth:`save`; a missing, incomplete, empty or corrupt map is a clear error."""
         path = Path(path)
         jp, npz = path / MAP_JSON, path / MAP_NPZ
-        if not jp.is_file() or not npz.is_file():
+        if not jp.is_file() or (not npz.is_file() and not any(path.glob("places-*.npz"))):
             found = sorted(p.name for p in path.iterdir()) if path.is_dir() else "no such folder"
             raise LocalizeError(
                 f"map {path}: expected {MAP_NPZ} and {MAP_JSON} in this folder (written by Localizer.save_map); "
@@ -124,8 +154,13 @@ class LocalizationMap:
             meta = json.loads(jp.read_text())
         except json.JSONDecodeError as e:
             raise LocalizeError(f"map {jp}: not valid JSON ({e})") from e
+        if meta.get("format_version") == MAP_STORE_VERSION:
+            return cls._load_store(path, meta)
         if meta.get("format_version") != MAP_FORMAT_VERSION:
-            raise LocalizeError(f"map {jp}: format_version {meta.get('format_version')}, expected {MAP_FORMAT_VERSION}")
+            raise LocalizeError(
+                f"map {jp}: format_version {meta.get('format_version')}, expected {MAP_STORE_VERSION} "
+                f"(or {MAP_FORMAT_VERSION})"
+            )
         data = npz.read_bytes()
         if hashlib.sha1(data).hexdigest() != meta.get("npz_sha1"):
             raise LocalizeError(f"map {npz}: does not match {MAP_JSON} (sha1 differs); rebuild the map")
@@ -143,12 +178,36 @@ class LocalizationMap:
             fingerprint=meta["fingerprint"],
             polar=arrays.get("polar"),
             bev=arrays.get("bev"),
-            bev_projection=None
-            if "bev" not in arrays
-            else BEVProjection(arrays["bev_mean"], arrays["bev_basis"], float(meta.get("bev_explained_variance", 1.0))),
+            bev_projection=bev_projection_from_arrays(arrays, meta) if "bev" in arrays else None,
             meta={k: v for k, v in meta.items() if k not in _META_KEYS},
         )
         m.validate(str(npz))
+        return m
+
+    @classmethod
+    def _load_store(cls, path: Path, meta: dict) -> LocalizationMap:
+        parts = read_map(path, meta)
+        arrays, index = parts["arrays"], parts["index"]
+        m = cls(
+            descriptors=MapDescriptors(index),
+            positions=arrays.pop("positions"),
+            yaws=arrays.pop("yaws"),
+            frame_ids=arrays.pop("frame_ids"),
+            frames=arrays.pop("frames"),
+            session=meta["session"],
+            region=meta["region"],
+            dataset_root=meta["dataset_root"],
+            fingerprint=meta["fingerprint"],
+            polar=arrays.pop("polar", None),
+            meta={k: v for k, v in meta.items() if k not in _META_KEYS},
+            bev=parts["bev"],
+            bev_projection=bev_projection_from_arrays(arrays, meta),
+            index_spec=index.spec,
+            packing=index.packing,
+            side_arrays=arrays,
+            _index=index,
+        )
+        m.validate(f"map {path}")
         return m
 
     def validate(self, source: str = "map") -> None:
@@ -157,6 +216,8 @@ class LocalizationMap:
             raise LocalizeError(f"{source}: the map is empty (0 frames); build it from a session with frames")
         for key in ("descriptors", "positions", "yaws"):
             a = getattr(self, key)
+            if isinstance(a, MapDescriptors):  # checked finite when the index was built
+                continue
             if not np.isfinite(a).all():
                 bad = np.flatnonzero(~np.isfinite(a.reshape(len(a), -1)).all(axis=1))
                 raise LocalizeError(
