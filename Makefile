@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
 
-.PHONY: install test test-all train bench lint format tensorboard clean
+.PHONY: install test test-wheel test-all train bench lint format tensorboard clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -17,6 +17,10 @@ install: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow" $(ARGS)
+
+# the built wheel, installed (not editable) into a fresh venv, runs `bevpr-train debug=fast` outside the checkout
+test-wheel: $(STAMP)
+	.ci/test-wheel $(BIN)/python
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q $(ARGS)

@@ -32,4 +32,5 @@ hydra:
   run:
     dir: outputs/benchmark/${now:%Y-%m-%d_%H-%M-%S}
   job:
+    name: benchmark            # pinned: the log file is benchmark.log however bevpr is started
     chdir: false

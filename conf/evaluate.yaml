@@ -28,4 +28,5 @@ hydra:
   run:
     dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
   job:
+    name: evaluate            # pinned: the log file is evaluate.log however bevpr is started
     chdir: false

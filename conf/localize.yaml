@@ -30,4 +30,5 @@ hydra:
   run:
     dir: outputs/localize/${now:%Y-%m-%d_%H-%M-%S}
   job:
+    name: localize            # pinned: the log file is localize.log however bevpr is started
     chdir: false

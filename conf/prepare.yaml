@@ -11,3 +11,5 @@ options:
 hydra:
   run:
     dir: outputs/prepare/${data.name}/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    name: prepare            # pinned: the log file is prepare.log however bevpr is started

@@ -60,6 +60,7 @@ hydra:
     dir: ${paths.root}/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
   job:
+    name: train            # pinned: the log file is train.log however bevpr is started
     chdir: false
     config:
       override_dirname:

@@ -18,11 +18,11 @@ import logging
 import sys
 from pathlib import Path
 
-import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.cli import hydra_entry, run_cli
 from bevpr.evaluate import (
     build_datamodule,
     evaluation_trainer,
@@ -120,7 +120,7 @@ def run_benchmark(cfg: DictConfig) -> dict:
     return doc
 
 
-@hydra.main(version_base="1.3", config_path="../../conf", config_name="benchmark")
+@hydra_entry("bevpr-benchmark", "benchmark")
 def _hydra_main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)
     run_benchmark(cfg)
@@ -128,7 +128,7 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     sys.argv = [sys.argv[0], *plain_overrides_to_forced(sys.argv[1:])]
-    _hydra_main()
+    run_cli("bevpr-benchmark", _hydra_main)
 
 
 if __name__ == "__main__":

@@ -15,13 +15,13 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import hydra
 import lightning as L
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.cli import hydra_entry, run_cli
 from bevpr.data.inputs import build_datamodule as datamodule_for_model
 
 log = logging.getLogger(__name__)
@@ -134,7 +134,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     return metrics
 
 
-@hydra.main(version_base="1.3", config_path="../../conf", config_name="evaluate")
+@hydra_entry("bevpr-evaluate", "evaluate")
 def _hydra_main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)
     run_evaluation(cfg)
@@ -143,7 +143,7 @@ def _hydra_main(cfg: DictConfig) -> None:
 def main() -> None:
     """Console entry: ``data.*`` / ``datamodule.*`` overrides are accepted as typed (see the module doc)."""
     sys.argv = [sys.argv[0], *plain_overrides_to_forced(sys.argv[1:])]
-    _hydra_main()
+    run_cli("bevpr-evaluate", _hydra_main)
 
 
 if __name__ == "__main__":

@@ -20,11 +20,11 @@ import json
 from collections.abc import Mapping
 from pathlib import Path
 
-import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.cli import hydra_entry, run_cli
 from bevpr.data.format import atomic_write_bytes
 from bevpr.evaluation.localization import errors, summarize
 from bevpr.geometry.transforms import wrap_angle as wrap_to_pi
@@ -128,10 +128,15 @@ def run_localization(cfg: DictConfig) -> dict:
     return summary
 
 
-@hydra.main(version_base="1.3", config_path="../../conf", config_name="localize")
-def main(cfg: DictConfig) -> None:
+@hydra_entry("bevpr-localize", "localize")
+def _hydra_main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)
     run_localization(cfg)
+
+
+def main() -> None:
+    """Console entry ``bevpr-localize``: user errors print one message (bevpr.cli)."""
+    run_cli("bevpr-localize", _hydra_main)
 
 
 if __name__ == "__main__":

@@ -12,12 +12,12 @@ import logging
 import os
 from pathlib import Path
 
-import hydra
 import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.cli import hydra_entry, run_cli
 from bevpr.data.inputs import build_datamodule
 
 log = logging.getLogger(__name__)
@@ -36,22 +36,28 @@ def _instantiate_callbacks(cfg: DictConfig | None) -> list:
 
 def resolve_ckpt_path(ckpt_path: str | None, output_dir: Path, search_root: Path) -> str | None:
     """``None`` -> None; ``last`` -> this run's ``checkpoints/last.ckpt`` if present, else the newest
-    ``last.ckpt`` under ``search_root``; anything else must be an existing file."""
+    ``last.ckpt`` under ``search_root``; anything else must be an existing file. The file is checked to be a
+    bevpr checkpoint (:class:`~bevpr.inference.errors.CheckpointError` naming it otherwise)."""
+    from bevpr.inference.checkpoint import load_checkpoint
+
     if ckpt_path in (None, "", "null"):
         return None
     if str(ckpt_path) == "last":
         own = output_dir / "checkpoints" / "last.ckpt"
-        if own.is_file():
-            return str(own)
-        found = sorted(search_root.rglob("last.ckpt"), key=lambda p: p.stat().st_mtime) if search_root.is_dir() else []
-        found = [p for p in found if output_dir not in p.parents]
+        found = [own] if own.is_file() else []
+        if not found and search_root.is_dir():
+            found = sorted(search_root.rglob("last.ckpt"), key=lambda p: p.stat().st_mtime)
+            found = [p for p in found if output_dir not in p.parents]
+            if found:
+                log.info("ckpt_path=last: resuming from the newest last checkpoint %s", found[-1])
         if not found:
             raise FileNotFoundError(f"ckpt_path=last: no last.ckpt in {own.parent} nor under {search_root}")
-        log.info("ckpt_path=last: resuming from the newest last checkpoint %s", found[-1])
-        return str(found[-1])
-    p = Path(ckpt_path)
-    if not p.is_file():
-        raise FileNotFoundError(f"ckpt_path={ckpt_path}: no such checkpoint file")
+        p = found[-1]
+    else:
+        p = Path(ckpt_path)
+        if not p.is_file():
+            raise FileNotFoundError(f"ckpt_path={ckpt_path}: no such checkpoint file")
+    load_checkpoint(p)  # a corrupt or foreign file fails here, named, not deep inside Lightning's unpickling
     return str(p)
 
 
@@ -102,11 +108,16 @@ def run_training(cfg: DictConfig) -> dict:
     return metrics
 
 
-@hydra.main(version_base="1.3", config_path="../../conf", config_name="train")
-def main(cfg: DictConfig) -> float:
+@hydra_entry("bevpr-train", "train")
+def _hydra_main(cfg: DictConfig) -> float:
     os.environ.setdefault("PYTHONWARNINGS", "ignore::UserWarning")
     metrics = run_training(cfg)
     return metrics.get("val/R@1", 0.0)  # for sweepers that optimize a value
+
+
+def main() -> None:
+    """Console entry ``bevpr-train``: user errors print one message (bevpr.cli)."""
+    run_cli("bevpr-train", _hydra_main)
 
 
 if __name__ == "__main__":

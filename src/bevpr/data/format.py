@@ -30,6 +30,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from bevpr.errors import UserError
 from bevpr.geometry.transforms import is_orthonormal, quat_to_matrix, yaw_of_quat
 
 FORMAT_VERSION = 1
@@ -39,7 +40,7 @@ COMPLETE_MARKER = "COMPLETE"
 QUAT_NORM_TOL = 1e-3
 
 
-class PlaceDatasetError(ValueError):
+class PlaceDatasetError(UserError, ValueError):
     """Invalid place-dataset content; the message names the file and the field."""
 
 
