@@ -1,5 +1,5 @@
 # python -m bevpr.train [group=option ...] [key=value ...]      (multirun: -m backbone=tiny,resnet18 seed=1,2)
-# Groups (flat, DESIGN.md): data backbone encoder aggregator fusion lidar loss optimizer scheduler trainer
+# Groups (flat, docs/design.md): data backbone encoder aggregator fusion lidar loss optimizer scheduler trainer
 # logger callbacks debug hydra/launcher. Default: the paper's method (encoder=deformable aggregator=dft) on the
 # synthetic world, CPU; the panorama-GeM baseline is encoder=panorama.
 defaults:
@@ -44,7 +44,7 @@ datamodule:
     enabled: true
     color_jitter: {brightness: 0.3, contrast: 0.3, saturation: 0.3}
     erase_p: 0.3
-    random_yaw: true       # exact body-frame yaw (DESIGN.md); panorama: whole-column roll
+    random_yaw: true       # exact body-frame yaw (docs/design.md); panorama: whole-column roll
   seed: ${seed}
   persistent_workers: true
   pin_memory: false

@@ -1,7 +1,7 @@
 """How rotation invariant is a trained model? Descriptor gap of a place seen at another heading vs the gap
 to a place 10 m away, and the yaw head's error on the rotated rig.
 
-For each frame of a session (region selectable) the rig is yawed exactly by d (DESIGN.md random-yaw
+For each frame of a session (region selectable) the rig is yawed exactly by d (docs/design.md random-yaw
 augmentation: T_body_cam <- R_z(d) T_body_cam, images untouched; the rig's yaw relative to the original is
 -d) and re-embedded. Printed per d: median L2 descriptor gap (descriptors are L2-normalized, so gaps lie in
 [0, 2]), the same for frames 8-12 m apart, their ratio, and the median |estimate_yaw - (-d)| in degrees.

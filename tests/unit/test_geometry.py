@@ -64,6 +64,17 @@ def test_se3_inverse_and_slerp():
     assert wrap_angle(-math.pi) == pytest.approx(math.pi)
 
 
+def test_wrap_angle_is_one_function_for_numpy_and_torch():
+    a = np.array([-7.0, -math.pi, -3.0, 0.0, 3.0, math.pi, 7.0, 100.0])
+    w = wrap_angle(a)
+    assert ((w > -math.pi) & (w <= math.pi)).all()
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)  # same angle
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+    t = wrap_angle(torch.tensor(a, dtype=torch.float32))
+    assert isinstance(t, torch.Tensor) and t.dtype == torch.float32
+    np.testing.assert_allclose(t.numpy(), w, atol=1e-5)
+
+
 def _rig(T_body_cam):
     return torch.tensor(K, dtype=torch.float64)[None, None], torch.tensor(T_body_cam, dtype=torch.float64)[None, None]
 

@@ -184,7 +184,7 @@ def test_database_frames_localize_to_themselves(loc):
 @pytest.mark.parametrize("d_deg", [90.0, -90.0, 180.0])
 def test_heading_of_a_yawed_rig(loc, d_deg):
     """T_body_cam <- R_z(d) T_body_cam (random-yaw augmentation): the frame's yaw becomes yaw - d
-    (DESIGN.md); the localizer reports that heading (db yaw + relative yaw of the query rig)."""
+    (docs/design.md); the localizer reports that heading (db yaw + relative yaw of the query rig)."""
     m = loc.map
     ds = loc.dataset(m.dataset_root, "db", "test")
     d = math.radians(d_deg)

@@ -1,5 +1,5 @@
 """Training augmentation: per-camera photometric jitter and random erasing, and the exact random-yaw
-augmentation of the body frame (DESIGN.md "Rotation invariance").
+augmentation of the body frame (docs/design.md, "Rotation invariance").
 
 Every random draw comes from a ``numpy.random.Generator`` handed in by the caller (seeded per sample
 by the batch sampler), so augmentation is reproducible whatever the number of workers.
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bevpr.geometry.transforms import rot_z
+from bevpr.geometry.transforms import rot_z, wrap_angle
 
 _GRAY = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -95,5 +95,5 @@ def rotate_body_frame(
         pts_out = points.copy()
         pts_out[:, :3] = (points[:, :3].astype(np.float64) @ Rz[:3, :3].T).astype(points.dtype)
     lid_out = None if T_body_lidar is None else (Rz @ T_body_lidar.astype(np.float64)).astype(T_body_lidar.dtype)
-    new_yaw = float(np.pi - np.mod(np.pi - (yaw - d), 2 * np.pi))
+    new_yaw = float(wrap_angle(yaw - d))
     return T_out, new_yaw, pts_out, lid_out

@@ -118,7 +118,7 @@ def check_dataset(
                 uvs = uv
                 if scale_s != 1.0:
                     big = cv2.resize(img, None, fx=scale_s, fy=scale_s, interpolation=cv2.INTER_NEAREST)
-                    uvs = scale_s * (uv + 0.5) - 0.5  # DESIGN's pixel convention under resizing
+                    uvs = scale_s * (uv + 0.5) - 0.5  # the pixel convention of docs/design.md under resizing
                 overlays.append(draw_points(big, uvs, depth, radius=r))
             sheet = contact_sheet(overlays, [c.name for c in cams])
             p = out / name / f"{sess.frames[int(i)].frame_id:06d}.png"

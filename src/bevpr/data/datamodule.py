@@ -1,4 +1,4 @@
-"""LightningDataModule over the place-dataset format (DESIGN.md "Splits").
+"""LightningDataModule over the place-dataset format (docs/design.md, "Splits").
 
 - train: train-region frames of ``data.train_sessions``; positives within ``positive_radius``
   (KD-tree, once), batches of positive pairs (:class:`PositivePairBatchSampler`), augmentation on.
@@ -17,12 +17,10 @@ recall callback sorts descriptors back by ``batch["index"]``.
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import lightning as L
-import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, DistributedSampler
@@ -321,10 +319,3 @@ class PlaceDataModule(L.LightningDataModule):
 
     def load_state_dict(self, state: dict) -> None:
         self._sampler_state = state.get("sampler")
-
-
-def cpu_count() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
-__all__ = ["PlaceDataModule", "resolve_dataset_root", "np"]

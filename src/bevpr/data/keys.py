@@ -1,4 +1,4 @@
-"""Batch keys: the single definition of the names that travel between data and models (DESIGN.md)."""
+"""Batch keys: the single definition of the names that travel between data and models (docs/design.md)."""
 
 IMAGES = "images"  # (B, V, 3, H, W) float, normalized
 INTRINSICS = "intrinsics"  # (B, V, 3, 3) K of the images as given (after crop/resize)

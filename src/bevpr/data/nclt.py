@@ -8,7 +8,7 @@ Raw layout expected under ``data.raw_root`` (docs/datasets.md)::
     <raw>/cam_params/K_camN.csv, x_lb3_cN.csv     (cam_params.zip)
     <raw>/U2D/U2D_CamN_1616X1232.txt              (U2D_ALL_1616X1232.tar.gz)
 
-Conventions (DESIGN.md; all decisions here):
+Conventions (docs/design.md; all decisions here):
 
 - NCLT's body frame is x forward, y right, z down, and its ground truth is a local NED world
   (x north, y east, z down) with R = Rz(heading) Ry(pitch) Rx(roll). Ours are z-up, so with
@@ -22,7 +22,7 @@ Conventions (DESIGN.md; all decisions here):
   ``cv2.ROTATE_90_CLOCKWISE`` (pixel (u, v) -> (H - 1 - v, u); K via
   :func:`bevpr.geometry.camera.rotate_intrinsics_cw`, camera frame via ``rotate_cw_camera_transform``),
   then the sky/ground crop (x0, y0, w, h) in the upright image, then resize to ``image_size``; K is
-  adjusted at every step with DESIGN's pixel convention. The default crop [182, 400, 900, 600] is
+  adjusted at every step with the pixel convention of docs/design.md. The default crop [182, 400, 900, 600] is
   the release's rows 150:1050, cols 400:1000 of the stored image, expressed upright.
 - Camera chain: ``T_nbody_cam = T_body_lb3 (devkit constant) @ T_lb3_cN (x_lb3_cN.csv)``; both are
   "ssc" 6-vectors (x, y, z metres; roll, pitch, yaw degrees; R = Rz Ry Rx), built as matrices
@@ -95,19 +95,6 @@ def read_velodyne_sync(path: str | os.PathLike) -> np.ndarray:
         out[:, k] = rec[name].astype(np.float32) * np.float32(VELODYNE_SCALE) + np.float32(VELODYNE_OFFSET)
     out[:, 3] = rec["intensity"]
     return out
-
-
-def encode_velodyne_sync(points: np.ndarray, laser: np.ndarray | None = None) -> bytes:
-    """(N, >=3) metres (+ intensity) -> velodyne_sync bytes (used by fixtures and tests)."""
-    points = np.asarray(points, dtype=np.float64)
-    rec = np.zeros(len(points), dtype=VELODYNE_SYNC_DTYPE)
-    for k, name in enumerate(("x", "y", "z")):
-        rec[name] = np.clip(np.rint((points[:, k] - VELODYNE_OFFSET) / VELODYNE_SCALE), 0, 65535).astype(np.uint16)
-    if points.shape[1] > 3:
-        rec["intensity"] = np.clip(points[:, 3], 0, 255).astype(np.uint8)
-    if laser is not None:
-        rec["laser"] = laser
-    return rec.tobytes()
 
 
 def read_ground_truth(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, int]:

@@ -1,6 +1,6 @@
 """Bring your own multi-camera (+ LiDAR) recordings into the place-dataset format.
 
-Write your recordings in this layout (all in bevpr's conventions, DESIGN.md), then run
+Write your recordings in this layout (all in bevpr's conventions, docs/design.md), then run
 ``python -m bevpr.prepare data=my_rig`` with a data config whose ``prepare._target_`` is
 :func:`prepare_own_rig` (template in docs/datasets.md), or call :func:`convert_own_rig`::
 
@@ -20,7 +20,7 @@ Write your recordings in this layout (all in bevpr's conventions, DESIGN.md), th
 
 Conventions: ``K`` is for the stored images with integer pixel coordinates at pixel centres (OpenCV's
 convention). Images with ``distortion`` are undistorted to the same ``K``; every image may then be
-resized to ``image_size`` with K adjusted (DESIGN's pixel convention). Scans are moved into the body
+resized to ``image_size`` with K adjusted (the pixel convention of docs/design.md). Scans are moved into the body
 frame with ``T_body_lidar`` once, at conversion. Each camera image and scan is matched to a pose
 row by nearest timestamp within a tolerance (microseconds). Regions come from the ``region``
 column, or from test/val discs (``regions`` in the data config, in map x, y), else every frame is

@@ -11,7 +11,7 @@ Raw layout expected under ``data.raw_root`` (docs/datasets.md)::
     <raw>/models/<model>.txt, <model>_distortion_lut.bin    (robotcar-dataset-sdk: models/)
     <raw>/extrinsics/<sensor>.txt                            (robotcar-dataset-sdk: extrinsics/)
 
-Conventions (DESIGN.md; all decisions here):
+Conventions (docs/design.md; all decisions here):
 
 - The vehicle frame is the stereo camera frame, x forward, y right, z down; ours is z-up:
   ``T_body_vehicle = F = diag(1, -1, -1, 1)``. INS poses are a UTM/NED world (northing, easting,
@@ -25,7 +25,7 @@ Conventions (DESIGN.md; all decisions here):
   ``T_body_cam = F inv(G_camera_vehicle) G_camera_image``.
 - Images: Bayer demosaic with cv2 (stereo gbrg, mono rggb), LUT undistortion (for each undistorted
   pixel the distorted (u, v), 0-based), after which the model's fx, fy, cx, cy hold (taken as
-  0-based pixel centres, DESIGN's convention); then a crop (x0, y0, w, h) and a resize to
+  0-based pixel centres, the convention of docs/design.md); then a crop (x0, y0, w, h) and a resize to
   ``image_size``, K adjusted at each step for every camera with its own factors (the release gave
   mono_right and mono_rear the stereo factors).
 - Scans: anchored on velodyne_left; the nearest velodyne_right scan is moved into the body frame at

@@ -142,7 +142,7 @@ def positives_within(xy: np.ndarray, radius: float) -> list[np.ndarray]:
 
 
 class PlaceDataset(Dataset):
-    """Samples of a :class:`Split` as dicts of tensors with the batch keys (DESIGN.md "Batch").
+    """Samples of a :class:`Split` as dicts of tensors with the batch keys (docs/design.md, "Batches and model outputs").
 
     Args:
         split: the frames.

@@ -322,7 +322,7 @@ def read_numeric_csv(path: Path, ncols: int | Sequence[int], what: str, delimite
 
 def crop_and_resize(image: np.ndarray, K: np.ndarray, crop_xywh: Sequence[int] | None, out_hw: Sequence[int]):
     """Crop (x0, y0, w, h) then resize to (H, W) = ``out_hw``; returns (image, K) with K adjusted per
-    DESIGN's pixel convention (crop: c -= x0; resize by s: c' = s (c + 0.5) - 0.5, f' = s f)."""
+    the pixel convention of docs/design.md (crop: c -= x0; resize by s: c' = s (c + 0.5) - 0.5, f' = s f)."""
     import cv2
 
     from bevpr.geometry.camera import crop_intrinsics, resize_intrinsics

@@ -24,7 +24,6 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import lightning as L
 import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback
@@ -280,4 +279,4 @@ class DataWaitMonitor(Callback):
         )
 
 
-__all__ = ["RecallCallback", "DataWaitMonitor", "L"]
+__all__ = ["RecallCallback", "DataWaitMonitor"]

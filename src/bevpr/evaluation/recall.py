@@ -1,4 +1,4 @@
-"""Recall@N for place retrieval (pure functions; DESIGN.md interface).
+"""Recall@N for place retrieval (pure functions; docs/design.md interface).
 
 A query is localized at N if any of its top-N retrieved database places lies within ``radius``
 metres (planar). Queries with no database place within ``radius`` at all are excluded (and

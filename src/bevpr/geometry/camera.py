@@ -1,6 +1,6 @@
 """Pinhole camera geometry: projection of body-frame points and intrinsics under crop/resize.
 
-Pixel convention (DESIGN.md): integer pixel coordinates are pixel centres, the top-left pixel's
+Pixel convention (docs/design.md): integer pixel coordinates are pixel centres, the top-left pixel's
 centre is (0, 0). Cropping by (x0, y0): cx' = cx - x0. Resizing by s: c' = s (c + 0.5) - 0.5 and
 f' = s f. A feature map of width W sampled at pixel u with ``grid_sample(align_corners=False)``
 uses x_norm = (2u + 1) / W - 1.

@@ -1,4 +1,4 @@
-"""Cartesian and polar BEV grids (DESIGN.md conventions).
+"""Cartesian and polar BEV grids (docs/design.md conventions).
 
 Cartesian BEV (B, C, X, Y): row i grows with +x (forward), column j with +y (left); cell centres at
 -r + (i + 0.5) * 2r / X for ``bev_range`` r metres each side.
@@ -77,8 +77,3 @@ def points_to_polar_cells(
     sector = torch.floor(bearing * num_sectors / (2.0 * math.pi)).long().clamp_(0, num_sectors - 1)
     inside = ring < num_rings
     return ring.clamp(max=num_rings - 1), sector, inside
-
-
-def polar_roll_for_yaw(yaw: float, num_sectors: int) -> float:
-    """Sector shift k such that query[..., s] = reference[..., s + k] for a rig yawed by +yaw radians."""
-    return yaw * num_sectors / (2.0 * math.pi)

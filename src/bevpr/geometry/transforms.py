@@ -1,11 +1,13 @@
 """Rigid-body helpers (numpy and torch).
 
-Conventions (DESIGN.md): ``T_a_b`` is a 4x4 homogeneous matrix mapping points from frame b into
+Conventions (docs/design.md): ``T_a_b`` is a 4x4 homogeneous matrix mapping points from frame b into
 frame a. Quaternions are (qw, qx, qy, qz), unit norm. Euler angles follow the aerospace/NCLT
 convention R = Rz(yaw) @ Ry(pitch) @ Rx(roll), angles in radians.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import torch
@@ -129,8 +131,14 @@ def yaw_of_quat(q: np.ndarray) -> np.ndarray:
     return np.arctan2(R[..., 1, 0], R[..., 0, 0])
 
 
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles (radians) into (-pi, pi]."""
+def wrap_angle(a: np.ndarray | float | torch.Tensor) -> np.ndarray | torch.Tensor:
+    """Wrap angles (radians) into (-pi, pi]: the one angle wrapping of bevpr.
+
+    A torch tensor stays a tensor (same dtype and device, differentiable almost everywhere); anything else
+    becomes a float64 numpy array.
+    """
+    if isinstance(a, torch.Tensor):
+        return math.pi - torch.remainder(math.pi - a, 2 * math.pi)
     a = np.asarray(a, dtype=np.float64)
     return np.pi - np.mod(np.pi - a, 2 * np.pi)
 
@@ -150,16 +158,3 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
     w1 = np.where(small, t, np.sin(t * theta) / np.where(small, 1.0, sin_theta))
     q = w0 * q0 + w1 * q1
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def yaw_rotation_torch(yaw: torch.Tensor) -> torch.Tensor:
-    """Homogeneous rotations about +z: yaw (B,) radians -> (B, 4, 4), same dtype/device."""
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    T = torch.zeros(yaw.shape + (4, 4), dtype=yaw.dtype, device=yaw.device)
-    T[..., 0, 0] = c
-    T[..., 0, 1] = -s
-    T[..., 1, 0] = s
-    T[..., 1, 1] = c
-    T[..., 2, 2] = 1.0
-    T[..., 3, 3] = 1.0
-    return T

@@ -1,4 +1,4 @@
-"""Relative yaw between two polar BEVs by phase correlation along sectors (DESIGN.md).
+"""Relative yaw between two polar BEVs by phase correlation along sectors (docs/design.md).
 
 Sign convention: entry k of :func:`phase_correlation` scores query[..., s] = reference[..., s + k],
 i.e. the query rig yawed by +k * 2 pi / S relative to the reference. (The paper's Eq. 10 omits the
@@ -27,11 +27,6 @@ def phase_correlation(query: torch.Tensor, reference: torch.Tensor, eps: float =
     cross = (torch.conj(q) * r).sum(dim=(1, 2))  # (B, S)
     cross = cross / (cross.abs() + eps)
     return torch.fft.ifft(cross, dim=-1).real
-
-
-def _signed_bins(k: torch.Tensor, num_sectors: int) -> torch.Tensor:
-    """Bin indices in [0, S) -> signed shifts in (-S/2, S/2]."""
-    return torch.where(k > num_sectors / 2, k - num_sectors, k)
 
 
 def estimate_yaw(query: torch.Tensor, reference: torch.Tensor, refine: bool = True) -> torch.Tensor:

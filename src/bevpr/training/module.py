@@ -7,7 +7,6 @@ carries it and ``PlaceRecognitionModule.load_from_checkpoint(path)`` rebuilds th
 
 from __future__ import annotations
 
-import math
 import random
 
 import lightning as L
@@ -17,6 +16,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from bevpr.data import keys
+from bevpr.geometry.transforms import wrap_angle
 from bevpr.training.losses import triplet_margin_loss, yaw_cross_entropy
 from bevpr.training.mining import batch_hard, pair_masks
 
@@ -32,15 +32,12 @@ def pairwise_l2(x: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
     return d2.clamp_min(eps).sqrt()
 
 
-def wrap_to_pi(a: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
-
-
 class PlaceRecognitionModule(L.LightningModule):
     """Args:
     cfg: the composed train config (dict or DictConfig): groups backbone/encoder/aggregator/fusion/
-        lidar, node model, loss {margin, yaw_weight, positive_radius, negative_radius}, optimizer
-        (``_partial_`` target), scheduler (``_partial_`` target + ``interval``, or null).
+        lidar, node model, loss {margin, yaw_weight, positive_radius, negative_radius}, optimizer (a
+        ``_target_`` such as ``torch.optim.Adam``, instantiated with ``params``), scheduler (a ``_target_``
+        instantiated with ``optimizer``, plus ``interval``: epoch | step; or null).
     """
 
     def __init__(self, cfg: dict | DictConfig):
@@ -81,7 +78,7 @@ class PlaceRecognitionModule(L.LightningModule):
                 a = torch.nonzero(has_pos).squeeze(1)
                 p = mined.positive[a]
                 polar = out["polar_bev"]
-                rel = wrap_to_pi(batch[keys.YAW][a] - batch[keys.YAW][p])  # query (anchor) vs reference
+                rel = wrap_angle(batch[keys.YAW][a] - batch[keys.YAW][p])  # query (anchor) vs reference
                 logits = head(polar[a], polar[p])
                 from bevpr.models.yaw import yaw_bins
 

@@ -1,6 +1,6 @@
 """Helpers shared by the BEV encoders: grids of 3D points and per-view gathering of visible points.
 
-Grid conventions (DESIGN.md): Cartesian BEV (B, C, X, Y), row i grows with +x (forward), column j
+Grid conventions (docs/design.md): Cartesian BEV (B, C, X, Y), row i grows with +x (forward), column j
 with +y (left), cell centres at -r + (i + 0.5) * 2r / X; heights (body frame, metres) are the
 centres of ``num_heights`` equal slices of ``z_range``. A BEV cell (i, j) is query / pillar index
 q = i * Y + j; a voxel (h, i, j) is index h * X * Y + q.

@@ -1,6 +1,6 @@
 """Cylindrical quantization of body-frame LiDAR points onto the visual polar grid, and scatter ops.
 
-One convention for images and LiDAR (DESIGN.md "Polar BEV"), via :func:`bevpr.geometry.polar.points_to_polar_cells`:
+One convention for images and LiDAR (docs/design.md, "BEV grids"), via :func:`bevpr.geometry.polar.points_to_polar_cells`:
 ring k covers radii [k, k+1) * r / R, sector s covers bearings [s, s+1) * 2 pi / S counter-clockwise from
 body +x (atan2(y, x) in [0, 2 pi), no seam column), in the body frame (x forward, y left, z up), with
 r = ``data.bev_range``. Height bin h covers z in z0 + [h, h+1) * (z1 - z0) / H for ``data.z_range`` (z0, z1).

@@ -1,7 +1,7 @@
 """Multi-scale deformable attention core (Deformable-DETR / BEVFormer), pure PyTorch.
 
 Semantics follow ``mmcv.ops.multi_scale_deform_attn.multi_scale_deformable_attn_pytorch``
-(DESIGN.md, reference/datasets.md Part 3): sampling locations are (x, y) normalized to [0, 1] over
+(docs/design.md): sampling locations are (x, y) normalized to [0, 1] over
 each level's full feature map, (0, 0) the top-left *corner* and (1, 1) the bottom-right corner;
 sampling is bilinear with zero padding and ``align_corners=False``, i.e. the continuous pixel
 coordinate is ``x * W - 0.5`` (pixel centres at integers) and taps outside the map read 0. The
