@@ -8,11 +8,11 @@ what is specific to its dataset, as a :class:`Converter`:
   planar positions the regions are configured in, one picklable job per frame), skips counted in the
   report;
 - ``frame_job(job)``: a module-level function converting one frame in a worker, usually
-  ``lambda job: run_frame(job, load)`` with a dataset ``load(job) -> (images, points)``.
+  ``run_frame(job, load)`` (:mod:`bevpr.data.frame_jobs`) with a dataset ``load(job) -> (images, points)``.
 
 :func:`run_conversion` owns the rest: the session loop, distance subsampling and ``max_frames``,
 regions (automatic validation centre included), resumable per-session writing
-(:func:`bevpr.data.raw_utils.convert_session`), the dataset manifest and the conversion report.
+(:func:`bevpr.data.frame_jobs.convert_session`), the dataset manifest and the conversion report.
 """
 
 from __future__ import annotations
@@ -25,15 +25,14 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from bevpr.data.format import PlaceDatasetError, RigCalibration, write_dataset_manifest, write_image, write_scan
+from bevpr.data.format import PlaceDatasetError, RigCalibration, write_dataset_manifest
+from bevpr.data.frame_jobs import convert_session
 from bevpr.data.raw_utils import (
-    CalibrationMismatchError,
     ConversionReport,
     RawDataError,
     RegionSpec,
     assign_regions,
     auto_val_center,
-    convert_session,
     subsample_by_distance,
 )
 
@@ -228,37 +227,3 @@ def as_dict(cfg) -> dict:
     if cfg is None:
         return {}
     return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-
-
-# --------------------------------------------------------------------------------------------- worker side
-def read_raw_image(path: str, flags: int) -> np.ndarray:
-    """``cv2.imread`` that raises :class:`RawDataError` naming the file when it cannot be decoded."""
-    import cv2
-
-    img = cv2.imread(path, flags)
-    if img is None:
-        raise RawDataError(f"{path}: cannot read or decode image")
-    return img
-
-
-def run_frame(job: dict, load: Callable[[dict], tuple[dict, np.ndarray | None]]) -> dict:
-    """The worker skeleton of every converter: load one frame, write its files, report the outcome.
-
-    ``load(job) -> (images {camera: (H, W, 3) uint8 RGB}, points (N, 4) float32 body frame or None)``
-    reads and converts the raw files. A :class:`RawDataError` there skips the frame (returned as
-    ``{"frame_id", "ok": False, "reason", "detail"}``, counted by the caller); a
-    :class:`CalibrationMismatchError` (the data contradicts its calibration) stops the conversion.
-    Files are written only after the whole frame loaded, each atomically.
-    """
-    fid = job["frame_id"]
-    try:
-        images, points = load(job)
-    except CalibrationMismatchError:
-        raise
-    except RawDataError as e:
-        return {"frame_id": fid, "ok": False, "reason": "unreadable input", "detail": str(e)}
-    for cam, img in images.items():
-        write_image(job["out_images"][cam], img)
-    if job.get("out_scan") is not None:
-        write_scan(job["out_scan"], points)
-    return {"frame_id": fid, "ok": True}

@@ -11,7 +11,8 @@ Layout of a dataset root::
     <root>/<session>/scans/<frame_id>.npy   float32 (N, 4) x, y, z, intensity in the body frame
     <root>/<session>/COMPLETE         written last: a session without it is incomplete
 
-Poses are ``T_map_body`` (metres, unit quaternion qw, qx, qy, qz). ``region`` is one of ``train``,
+The image and scan files and the atomic writes are in :mod:`bevpr.data.files`, the calibration in
+:mod:`bevpr.data.rig`; their names are re-exported here. Poses are ``T_map_body`` (metres, unit quaternion qw, qx, qy, qz). ``region`` is one of ``train``,
 ``val``, ``test`` or ``buffer``. Every file is written to a temporary name and renamed, and
 ``COMPLETE`` is written after everything else, so an interrupted write never reads as complete;
 frame files already present can be skipped by a resumed conversion.
@@ -22,203 +23,30 @@ from __future__ import annotations
 import csv
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from bevpr.errors import UserError
-from bevpr.geometry.transforms import is_orthonormal, quat_to_matrix, yaw_of_quat
+from bevpr.data.files import (  # noqa: F401  (part of the format's API)
+    atomic_write_bytes,
+    atomic_write_text,
+    encode_image,
+    read_image,
+    read_scan,
+    write_image,
+    write_scan,
+)
+from bevpr.data.rig import CameraCalibration, RigCalibration, calibration_from_json, read_calibration  # noqa: F401
+from bevpr.errors import PlaceDatasetError
+from bevpr.geometry.transforms import quat_to_matrix, yaw_of_quat
 
 FORMAT_VERSION = 1
 REGIONS = ("train", "val", "test", "buffer")
 FRAME_COLUMNS = ("frame_id", "timestamp_us", "x", "y", "z", "qw", "qx", "qy", "qz", "region")
 COMPLETE_MARKER = "COMPLETE"
 QUAT_NORM_TOL = 1e-3
-
-
-class PlaceDatasetError(UserError, ValueError):
-    """Invalid place-dataset content; the message names the file and the field."""
-
-
-# --------------------------------------------------------------------------------------------- atomic io
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same directory and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def encode_image(image: np.ndarray, ext: str) -> bytes:
-    """RGB uint8 (H, W, 3) -> encoded PNG/JPEG bytes."""
-    ok, buf = cv2.imencode(ext, cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise PlaceDatasetError(f"could not encode image as {ext}")
-    return buf.tobytes()
-
-
-def write_image(path: str | os.PathLike, image: np.ndarray) -> None:
-    """Atomically write an RGB uint8 (H, W, 3) image; format from the suffix (.png, .jpg)."""
-    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
-        raise PlaceDatasetError(f"{path}: expected an RGB uint8 (H, W, 3) image, got {image.dtype} {image.shape}")
-    atomic_write_bytes(path, encode_image(image, Path(path).suffix.lower()))
-
-
-def write_scan(path: str | os.PathLike, points: np.ndarray) -> None:
-    """Atomically write a scan, float32 (N, 4) x, y, z, intensity in the body frame, as .npy."""
-    points = np.asarray(points)
-    if points.ndim != 2 or points.shape[1] != 4:
-        raise PlaceDatasetError(f"{path}: a scan must be (N, 4) x, y, z, intensity, got shape {points.shape}")
-    import io
-
-    buf = io.BytesIO()
-    np.save(buf, points.astype(np.float32, copy=False), allow_pickle=False)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def read_image(path: str | os.PathLike, expected_wh: tuple[int, int] | None = None, camera: str = "") -> np.ndarray:
-    """Read an image as RGB uint8 (H, W, 3); check its size against the calibration when given."""
-    path = Path(path)
-    if not path.is_file():
-        raise PlaceDatasetError(f"{path}: image file is missing" + (f" (camera '{camera}')" if camera else ""))
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise PlaceDatasetError(f"{path}: cannot decode image")
-    if expected_wh is not None and (img.shape[1], img.shape[0]) != tuple(expected_wh):
-        raise PlaceDatasetError(
-            f"{path}: image is {img.shape[1]}x{img.shape[0]} (width x height) but the calibration of camera "
-            f"'{camera}' says width={expected_wh[0]}, height={expected_wh[1]}"
-        )
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def read_scan(path: str | os.PathLike) -> np.ndarray:
-    """Read a scan -> float32 (N, 4) x, y, z, intensity in the body frame."""
-    path = Path(path)
-    if not path.is_file():
-        raise PlaceDatasetError(f"{path}: scan file is missing")
-    try:
-        pts = np.load(path, allow_pickle=False)
-    except Exception as e:  # noqa: BLE001 - any decoding failure is a data error
-        raise PlaceDatasetError(f"{path}: cannot read scan ({e})") from e
-    if pts.ndim != 2 or pts.shape[1] != 4:
-        raise PlaceDatasetError(f"{path}: scan must be (N, 4) x, y, z, intensity, got shape {pts.shape}")
-    return pts.astype(np.float32, copy=False)
-
-
-# --------------------------------------------------------------------------------------------- calibration
-@dataclass(frozen=True)
-class CameraCalibration:
-    """One pinhole camera: K (3, 3) for the stored images, their size, and ``T_body_cam`` (4, 4)."""
-
-    name: str
-    K: np.ndarray
-    width: int
-    height: int
-    T_body_cam: np.ndarray
-
-    def to_json(self) -> dict:
-        return {
-            "name": self.name,
-            "K": np.asarray(self.K, dtype=float).tolist(),
-            "width": int(self.width),
-            "height": int(self.height),
-            "T_body_cam": np.asarray(self.T_body_cam, dtype=float).tolist(),
-        }
-
-
-@dataclass(frozen=True)
-class RigCalibration:
-    """A session's rig: cameras in a fixed order, and ``T_body_lidar`` (provenance; never re-applied)."""
-
-    cameras: tuple[CameraCalibration, ...]
-    T_body_lidar: np.ndarray = field(default_factory=lambda: np.eye(4))
-
-    @property
-    def camera_names(self) -> list[str]:
-        return [c.name for c in self.cameras]
-
-    def camera(self, name: str) -> CameraCalibration:
-        for c in self.cameras:
-            if c.name == name:
-                return c
-        raise PlaceDatasetError(f"unknown camera name '{name}'; the rig has {self.camera_names}")
-
-    def intrinsics(self) -> np.ndarray:
-        """(V, 3, 3) float32."""
-        return np.stack([c.K for c in self.cameras]).astype(np.float32)
-
-    def extrinsics(self) -> np.ndarray:
-        """(V, 4, 4) float32 ``T_body_cam``."""
-        return np.stack([c.T_body_cam for c in self.cameras]).astype(np.float32)
-
-    def to_json(self) -> dict:
-        return {
-            "cameras": [c.to_json() for c in self.cameras],
-            "T_body_lidar": np.asarray(self.T_body_lidar, dtype=float).tolist(),
-        }
-
-
-def _matrix(value, shape: tuple[int, int], where: str) -> np.ndarray:
-    try:
-        m = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise PlaceDatasetError(f"{where}: expected a {shape[0]}x{shape[1]} matrix of numbers") from e
-    if m.shape != shape:
-        raise PlaceDatasetError(f"{where}: expected shape {shape}, got {m.shape}")
-    if not np.all(np.isfinite(m)):
-        raise PlaceDatasetError(f"{where}: contains non-finite values")
-    return m
-
-
-def _check_rigid(T: np.ndarray, where: str) -> None:
-    if not is_orthonormal(T[:3, :3]):
-        raise PlaceDatasetError(f"{where}: rotation part is not orthonormal (R^T R != I or det != 1)")
-    if not np.allclose(T[3], [0, 0, 0, 1]):
-        raise PlaceDatasetError(f"{where}: last row must be [0, 0, 0, 1]")
-
-
-def calibration_from_json(data: dict, source: str = "calibration") -> RigCalibration:
-    """Parse and validate a calibration dict (see module docstring); errors name ``source`` and the field."""
-    if not isinstance(data, dict) or "cameras" not in data:
-        raise PlaceDatasetError(f"{source}: missing field 'cameras'")
-    cams = []
-    seen = set()
-    for i, c in enumerate(data["cameras"]):
-        for key in ("name", "K", "width", "height", "T_body_cam"):
-            if key not in c:
-                raise PlaceDatasetError(f"{source}: cameras[{i}] is missing field '{key}'")
-        name = str(c["name"])
-        if name in seen:
-            raise PlaceDatasetError(f"{source}: duplicate camera name '{name}'")
-        seen.add(name)
-        K = _matrix(c["K"], (3, 3), f"{source}: cameras[{i}] ('{name}').K")
-        if K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise PlaceDatasetError(f"{source}: cameras[{i}] ('{name}').K must have positive focal lengths")
-        T = _matrix(c["T_body_cam"], (4, 4), f"{source}: cameras[{i}] ('{name}').T_body_cam")
-        _check_rigid(T, f"{source}: cameras[{i}] ('{name}').T_body_cam")
-        w, h = int(c["width"]), int(c["height"])
-        if w <= 0 or h <= 0:
-            raise PlaceDatasetError(f"{source}: cameras[{i}] ('{name}') width/height must be positive")
-        cams.append(CameraCalibration(name, K, w, h, T))
-    T_lidar = _matrix(data.get("T_body_lidar", np.eye(4).tolist()), (4, 4), f"{source}: T_body_lidar")
-    _check_rigid(T_lidar, f"{source}: T_body_lidar")
-    return RigCalibration(tuple(cams), T_lidar)
 
 
 # --------------------------------------------------------------------------------------------- sessions
@@ -389,17 +217,6 @@ def frames_to_csv(records: Iterable[FrameRecord], camera_names: Sequence[str]) -
             + [r.extras.get(k, "") for k in extra_keys]
         )
     return buf.getvalue()
-
-
-def read_calibration(path: str | os.PathLike) -> RigCalibration:
-    path = Path(path)
-    if not path.is_file():
-        raise PlaceDatasetError(f"{path}: calibration file is missing")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise PlaceDatasetError(f"{path}: not valid JSON ({e})") from e
-    return calibration_from_json(data, str(path))
 
 
 def read_session(session_dir: str | os.PathLike, check_files: bool = True) -> Session:

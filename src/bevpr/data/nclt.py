@@ -45,11 +45,10 @@ from bevpr.data.conversion import (
     as_dict,
     options_from_config,
     raw_root,
-    read_raw_image,
     run_conversion,
-    run_frame,
 )
 from bevpr.data.format import CameraCalibration, RigCalibration
+from bevpr.data.frame_jobs import read_raw_image, run_frame
 from bevpr.data.raw_utils import (
     F_FLIP,
     CalibrationMismatchError,

@@ -44,11 +44,10 @@ from bevpr.data.conversion import (
     ConversionOptions,
     Converter,
     as_dict,
-    read_raw_image,
     run_conversion,
-    run_frame,
 )
 from bevpr.data.format import REGIONS, CameraCalibration, PlaceDatasetError, RigCalibration
+from bevpr.data.frame_jobs import read_raw_image, run_frame
 from bevpr.data.raw_utils import (
     CalibrationMismatchError,
     ConversionReport,

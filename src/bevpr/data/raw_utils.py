@@ -2,15 +2,14 @@
 
 Everything here is dataset-agnostic and pure numpy: timestamp matching (tolerances in
 microseconds), pose interpolation (linear position, slerp rotation), distance subsampling, region
-splits (test disc + buffer, validation disc + buffer carved out of the training area), a skip
-report, and the per-session resume bookkeeping around :class:`bevpr.data.format.SessionWriter`.
+splits (test disc + buffer, validation disc + buffer carved out of the training area) and the skip
+report. The conversion template is :mod:`bevpr.data.conversion`; resumable session writing is
+:mod:`bevpr.data.frame_jobs`.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import logging
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -20,8 +19,6 @@ import numpy as np
 
 from bevpr.data.format import PlaceDatasetError, atomic_write_text
 from bevpr.geometry.transforms import slerp
-
-log = logging.getLogger(__name__)
 
 
 class RawDataError(PlaceDatasetError):
@@ -272,33 +269,6 @@ class ConversionReport:
         return p
 
 
-# --------------------------------------------------------------------------------------------- resume
-RESUME_FILE = ".conversion_key"
-
-
-def conversion_key(params: dict) -> str:
-    """A short hash of the parameters that determine a session's frame files."""
-    return hashlib.sha1(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def prepare_resume(session_dir: Path, key: str, overwrite: bool) -> bool:
-    """Whether frame files already present in ``session_dir`` may be reused (resumed conversion).
-
-    They may when the directory was written with the same conversion parameters (``key``) and
-    ``overwrite`` is false. The key is (re)written either way, before any frame.
-    """
-    session_dir.mkdir(parents=True, exist_ok=True)
-    p = session_dir / RESUME_FILE
-    reuse = (not overwrite) and p.is_file() and p.read_text().strip() == key
-    atomic_write_text(p, key + "\n")
-    return reuse
-
-
-def session_complete(session_dir: Path, key: str) -> bool:
-    p = session_dir / RESUME_FILE
-    return (session_dir / "COMPLETE").is_file() and p.is_file() and p.read_text().strip() == key
-
-
 # --------------------------------------------------------------------------------------------- misc
 def require_file(path: Path, what: str) -> Path:
     path = Path(path)
@@ -346,101 +316,3 @@ def crop_and_resize(image: np.ndarray, K: np.ndarray, crop_xywh: Sequence[int] |
 
 class CalibrationMismatchError(RawDataError):
     """The raw data contradicts its calibration (e.g. image size vs camera model): a hard error."""
-
-
-def run_frame_jobs(fn, jobs: list, workers: int = 1, initializer=None, initargs=()):
-    """Apply ``fn(job) -> result`` to each job, serially or in a process pool; yields results in order.
-
-    ``initializer(*initargs)`` runs once per process (also in the serial case) to load shared state
-    such as undistortion maps. Exceptions propagate (a worker's :class:`CalibrationMismatchError`
-    stops the conversion); per-frame problems are reported by ``fn`` in its result instead.
-    """
-    if workers <= 1 or len(jobs) <= 1:
-        if initializer is not None:
-            initializer(*initargs)
-        for j in jobs:
-            yield fn(j)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(
-        max_workers=int(workers), mp_context=ctx, initializer=initializer, initargs=initargs
-    ) as ex:
-        yield from ex.map(fn, jobs, chunksize=max(1, min(16, len(jobs) // (4 * int(workers)) or 1)))
-
-
-def convert_session(
-    root: Path,
-    name: str,
-    calib,
-    frames: list[dict],
-    job_fn,
-    params: dict,
-    report: ConversionReport,
-    *,
-    image_ext: str = ".jpg",
-    workers: int = 1,
-    overwrite: bool = False,
-    strict: bool = False,
-    initializer=None,
-    initargs=(),
-    with_scan: bool = True,
-) -> Path:
-    """Write one session of a raw conversion: resumable, atomic per frame, skips counted.
-
-    ``frames`` are in final order (frame_id = position), each with ``timestamp_us``, ``position``
-    (3,), ``quaternion`` (4,), ``region`` and ``job`` (a picklable dict for ``job_fn``; the runner
-    adds ``frame_id``, ``out_images`` {camera: path} and ``out_scan``). ``job_fn(job)`` writes the
-    frame's files and returns {"frame_id", "ok"[, "reason", "detail"]}. A session already complete
-    with the same ``params`` is kept; otherwise frames whose files exist (same params) are reused.
-    """
-    from bevpr.data.format import SessionWriter
-
-    sdir = Path(root) / name
-    key = conversion_key({**params, "session": name})
-    if not overwrite and session_complete(sdir, key):
-        report.notes.append(f"{name}: already complete, kept as is")
-        for f in frames:
-            report.count(name, f["region"])
-        return sdir
-    reuse = prepare_resume(sdir, key, overwrite)
-    writer = SessionWriter(root, name, calib, image_ext=image_ext)
-    jobs = []
-    for fid, f in enumerate(frames):
-        if reuse and writer.has_frame(fid, with_scan=with_scan):
-            continue
-        job = dict(f["job"])
-        job["frame_id"] = fid
-        job["out_images"] = {c: str(writer.dir / writer.image_relpath(c, fid)) for c in calib.camera_names}
-        job["out_scan"] = str(writer.dir / writer.scan_relpath(fid)) if with_scan else None
-        jobs.append(job)
-    results = {}
-    for res in run_frame_jobs(job_fn, jobs, workers, initializer, initargs):
-        results[res["frame_id"]] = res
-        if not res["ok"] and strict:
-            raise RawDataError(res["detail"])
-    for fid, f in enumerate(frames):
-        res = results.get(fid)
-        if res is not None and not res["ok"]:
-            report.skip(name, res["reason"], res["detail"])
-            continue
-        report.count(name, "written" if res is not None else "resumed")
-        report.count(name, f["region"])
-        writer.add_frame(
-            fid,
-            int(f["timestamp_us"]),
-            f["position"],
-            f["quaternion"],
-            str(f["region"]),
-            images=None,
-            has_scan=with_scan,
-        )
-    if not writer.records:
-        raise RawDataError(f"{sdir}: no frame of session {name} could be converted (see the skip report)")
-    present = {r.region for r in writer.records}
-    for region in ("train", "val", "test"):
-        if region not in present:
-            report.notes.append(f"WARNING: session {name} has no '{region}' frames (check the region settings)")
-    return writer.finalize()
