@@ -45,5 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def console() -> None:
+    """Console entry ``bevpr-compare``: user errors print one message (bevpr.cli.run_cli)."""
+    from bevpr.cli import run_cli
+
+    sys.exit(run_cli("bevpr-compare", main))
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

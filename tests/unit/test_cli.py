@@ -101,6 +101,15 @@ def test_bad_paths_and_bad_data_name_the_file(monkeypatch, capsys, tmp_path):
     assert_one_clear_message(err, str(missing), "data.raw_root")
 
 
+def test_training_on_an_unprepared_dataset_names_the_folder(monkeypatch, capsys, tmp_path):
+    empty = tmp_path / "nclt"
+    empty.mkdir()
+    args = ["data=nclt", f"data.root={empty}", "debug=fast", "logger=none", f"hydra.run.dir={tmp_path / 'run'}"]
+    code, err = run_entry(monkeypatch, capsys, train, *args)
+    assert code == EXIT_USER_ERROR
+    assert_one_clear_message(err, str(empty), "dataset.json missing", "bevpr.prepare data=nclt")
+
+
 def test_debug_switch_keeps_the_traceback(monkeypatch, tmp_path, corrupt_ckpt):
     monkeypatch.setattr(sys, "argv", ["bevpr.evaluate", f"ckpt_path={corrupt_ckpt}", f"hydra.run.dir={tmp_path}"])
     monkeypatch.setenv("BEVPR_DEBUG", "1")
