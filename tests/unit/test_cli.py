@@ -19,6 +19,14 @@ from bevpr.errors import ConfigError
 REPO = Path(__file__).resolve().parents[2]
 
 
+@pytest.fixture(autouse=True)
+def _keep_grad_mode():
+    """The evaluate / localize entry points switch autograd off for their process; give it back to later tests."""
+    enabled = torch.is_grad_enabled()
+    yield
+    torch.set_grad_enabled(enabled)
+
+
 @pytest.fixture
 def corrupt_ckpt(tmp_path):
     p = tmp_path / "broken.ckpt"
