@@ -68,6 +68,7 @@ def run_training(cfg: DictConfig) -> dict:
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    ckpt = resolve_ckpt_path(cfg.get("ckpt_path"), output_dir, Path(cfg.paths.root))  # a bad one fails first
     L.seed_everything(int(cfg.seed), workers=True)
 
     module = PlaceRecognitionModule(cfg)
@@ -79,7 +80,6 @@ def run_training(cfg: DictConfig) -> dict:
     if cfg.get("logger") and cfg.logger.get("_target_") not in (None, "null"):
         logger = instantiate(cfg.logger)
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger if logger else False)
-    ckpt = resolve_ckpt_path(cfg.get("ckpt_path"), output_dir, Path(cfg.paths.root))
     trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
     if cfg.get("test_after_fit", True):

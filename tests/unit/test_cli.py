@@ -81,8 +81,7 @@ def test_localize_names_a_corrupt_checkpoint(monkeypatch, capsys, tmp_path, corr
 
 
 def test_train_refuses_to_resume_from_a_foreign_file(monkeypatch, capsys, tmp_path, foreign_ckpt):
-    args = ["debug=fast", f"ckpt_path={foreign_ckpt}", f"hydra.run.dir={tmp_path / 'run'}", "data.world.size=tiny"]
-    monkeypatch.setattr(train, "run_training", lambda cfg: train.resolve_ckpt_path(cfg.ckpt_path, tmp_path, tmp_path))
+    args = ["debug=fast", f"ckpt_path={foreign_ckpt}", f"hydra.run.dir={tmp_path / 'run'}"]  # checked before any work
     code, err = run_entry(monkeypatch, capsys, train, *args)
     assert code == EXIT_USER_ERROR
     assert_one_clear_message(err, str(foreign_ckpt), "is not a bevpr checkpoint")
