@@ -1,4 +1,4 @@
-"""Relative yaw between two polar BEVs by phase correlation along sectors (DESIGN.md).
+"""Relative yaw between two polar BEVs by phase correlation along sectors (docs/design.md).
 
 Sign convention: entry k of :func:`phase_correlation` scores query[..., s] = reference[..., s + k],
 i.e. the query rig yawed by +k * 2 pi / S relative to the reference. (The paper's Eq. 10 omits the
@@ -51,11 +51,6 @@ def phase_correlation_pairs(
         cross = (torch.conj(q) * spec[reference]).sum(dim=(1, 2))
         cross = cross / (cross.abs() + eps)
         return torch.fft.irfft(cross, n=S, dim=-1)
-
-
-def _signed_bins(k: torch.Tensor, num_sectors: int) -> torch.Tensor:
-    """Bin indices in [0, S) -> signed shifts in (-S/2, S/2]."""
-    return torch.where(k > num_sectors / 2, k - num_sectors, k)
 
 
 def estimate_yaw(query: torch.Tensor, reference: torch.Tensor, refine: bool = True) -> torch.Tensor:
