@@ -1,4 +1,4 @@
-"""Invariants of the positive-pair batch sampler (training engineer)."""
+"""Invariants of the positive-pair batch sampler."""
 
 import numpy as np
 import pytest
@@ -74,9 +74,12 @@ def test_mid_epoch_state_skips_consumed_batches():
     s = PositivePairBatchSampler(pos, sess, 8, xy=xy, seed=3)
     full = list(s)
     s.load_state_dict({"epoch": 0, "start_batch": 5})
-    assert len(s) == len(full) - 5
+    assert len(s) == len(full)  # the epoch's length: Lightning counts the 5 restored batches itself
     assert list(s) == full[5:]
-    assert len(s) == len(full)  # the skip applies once
+    assert list(s) == full  # the skip applies once
+    s.load_state_dict({"epoch": 0, "start_batch": 5})
+    s.set_epoch(1)  # a checkpoint from the end of epoch 0: nothing to skip in epoch 1
+    assert list(s) == s.batches(1)
 
 
 def test_invalid_arguments():
@@ -85,3 +88,15 @@ def test_invalid_arguments():
         PositivePairBatchSampler(pos, sess, 7)
     with pytest.raises(ValueError, match="have a positive"):
         PositivePairBatchSampler([np.zeros(0, int)] * 10, np.zeros(10, int), 4)
+
+
+def test_lightning_reaches_set_epoch_through_the_loader():
+    """Lightning sets the epoch on ``loader.sampler`` / ``loader.batch_sampler.sampler`` only."""
+    from lightning.fabric.utilities.data import _set_sampler_epoch
+    from torch.utils.data import DataLoader
+
+    xy, sess, pos = _two_sessions()
+    s = PositivePairBatchSampler(pos, sess, 8, xy=xy, seed=3)
+    loader = DataLoader(range(len(xy)), batch_sampler=s, collate_fn=list)
+    _set_sampler_epoch(loader, 1)
+    assert s.epoch == 1 and list(s) == s.batches(1) != s.batches(0)

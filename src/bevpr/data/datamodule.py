@@ -117,6 +117,7 @@ class PlaceDataModule(L.LightningDataModule):
         self.sessions = None
         self.train_set = self.val_set = self.test_set = None
         self.train_positives = None
+        self._sampler_state: dict | None = None  # from a checkpoint, applied to the next train sampler
 
     # ------------------------------------------------------------------ setup
     def _read_sessions(self) -> dict:
@@ -226,6 +227,9 @@ class PlaceDataModule(L.LightningDataModule):
 
     def train_dataloader(self) -> DataLoader:
         self.train_sampler = self.train_batch_sampler()
+        if self._sampler_state is not None:  # resuming: skip the batches of this epoch the checkpoint has seen
+            self.train_sampler.load_state_dict(self._sampler_state)
+            self._sampler_state = None
         return DataLoader(self.train_set, batch_sampler=self.train_sampler, **self._loader_kwargs())
 
     def _eval_loader(self, ds: PlaceDataset) -> DataLoader:
@@ -245,8 +249,17 @@ class PlaceDataModule(L.LightningDataModule):
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:
+        """Saved in every checkpoint: the sampler's epoch and how many of its batches the weights have seen
+        (from the trainer's progress; the sampler itself runs ahead, the loader prefetches)."""
         sampler = getattr(self, "train_sampler", None)
-        return {"sampler": sampler.state_dict()} if sampler is not None else {}
+        if sampler is None:
+            return {}
+        state = sampler.state_dict()
+        trainer = getattr(self, "trainer", None)
+        if trainer is not None and trainer.state.fn == "fit":
+            state["epoch"] = trainer.current_epoch
+            state["start_batch"] = trainer.fit_loop.epoch_loop.batch_progress.current.processed
+        return {"sampler": state}
 
     def load_state_dict(self, state: dict) -> None:
         self._sampler_state = state.get("sampler")

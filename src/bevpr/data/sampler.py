@@ -10,6 +10,10 @@ with at least one positive.
 It yields lists of ``(index, sample_seed)``: :class:`~bevpr.data.place_dataset.PlaceDataset` seeds
 its augmentation with ``sample_seed``, so an epoch is reproducible from ``(seed, epoch)`` alone,
 whatever the number of workers. Under DDP each rank takes every ``world_size``-th batch.
+
+Mid-epoch resume: :meth:`load_state_dict` with ``start_batch`` = k makes the next iteration skip this rank's
+first k batches of the epoch. ``len()`` stays the epoch's full batch count, because Lightning counts the
+batches restored from the checkpoint itself and stops the epoch at ``len()``.
 """
 
 from __future__ import annotations
@@ -68,8 +72,15 @@ class PositivePairBatchSampler(Sampler[list[tuple[int, int]]]):
         self.epoch = 0
         self.start_batch = 0  # batches of the current epoch to skip (mid-epoch resume)
 
+    @property
+    def sampler(self) -> PositivePairBatchSampler:
+        """Lightning calls ``set_epoch`` on ``loader.sampler`` and ``loader.batch_sampler.sampler`` only, never on
+        the batch sampler itself; exposing the epoch-aware object here is what makes it reach :meth:`set_epoch`
+        (without it every epoch repeated epoch 0's batches and augmentation seeds)."""
+        return self
+
     def set_epoch(self, epoch: int) -> None:
-        """Called by Lightning before every epoch."""
+        """Called by Lightning before every epoch (through :attr:`sampler`), with the epoch's index."""
         if epoch != self.epoch:
             self.start_batch = 0
         self.epoch = int(epoch)
@@ -79,7 +90,7 @@ class PositivePairBatchSampler(Sampler[list[tuple[int, int]]]):
         return len(self.anchors) // self.pairs
 
     def __len__(self) -> int:
-        return max(self.num_batches_total // self.world_size - self.start_batch, 0)
+        return self.num_batches_total // self.world_size
 
     def _far(self, i: int, members: list[int]) -> bool:
         if self.xy is None or self.separation <= 0 or not members:

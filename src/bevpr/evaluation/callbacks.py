@@ -322,6 +322,7 @@ class DataWaitMonitor(Callback):
         self._last_end = None
         self._start = None
         self._epoch_first = True
+        self._ep_wait = self._ep_compute = 0.0  # also for a mid-epoch resume, which skips on_train_epoch_start
         self.history = []
 
     def on_train_epoch_start(self, trainer, pl_module) -> None:
