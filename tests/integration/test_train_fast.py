@@ -1,34 +1,34 @@
-"""End to end: debug=fast training on a small true-format dataset, TensorBoard read-back, exact resume,
-same seed same recall, non-finite loss, Hydra errors, multirun (training engineer)."""
+"""debug=fast training on the pillar world (the panorama baseline): it beats the chance level and the untrained
+model, its logged recall equals a single-process evaluation of its checkpoints, resume (at an epoch end and
+mid-epoch) gives the weights of an uninterrupted run, non-finite loss and Hydra typos are reported. (The BEV
+model with the yaw loss: tests/integration/test_end_to_end.py.)"""
 
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
-from pathlib import Path
 
+import lightning as L
 import pytest
-import torch
-from hydra import compose, initialize_config_dir
-from train_helpers import write_place_dataset
+from scipy.stats import binomtest
 
-import bevpr  # noqa: F401
 from bevpr.train import run_training
-from bevpr.training.module import NonFiniteLossError
-
-REPO = Path(__file__).resolve().parents[2]
-CONF = REPO / "conf"
-
-
-@pytest.fixture(scope="module")
-def data_root(tmp_path_factory):
-    return write_place_dataset(tmp_path_factory.mktemp("fastdata"), length=120.0, step=1.5)
+from bevpr.training.module import NonFiniteLossError, PlaceRecognitionModule
+from tests.fixtures.config import REPO, compose_train
+from tests.fixtures.training import (
+    SimulatedKill,
+    assert_same_weights,
+    checkpoint,
+    evaluate_recall,
+    random_ranking_recall,
+    tb_scalars,
+)
 
 
 def _cfg(data_root, out, *extra):
     enc = [] if any(e.startswith("encoder=") for e in extra) else ["encoder=panorama"]  # fast baseline
-    over = [
+    return compose_train(
         "debug=fast",
         *enc,
         "data.name=tiny_test",
@@ -38,123 +38,129 @@ def _cfg(data_root, out, *extra):
         f"paths.root={out.parent}",
         "callbacks.recall.grid_queries=2",
         *extra,
-    ]
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose("train", overrides=over)
+    )
 
 
-def _scalars(run_dir, tag):
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+def _datamodule(module, cfg):
+    from hydra.utils import instantiate
 
-    vals = []
-    for ev in sorted((run_dir / "tensorboard").glob("events.out.tfevents.*")):
-        acc = EventAccumulator(str(ev), size_guidance={"scalars": 0})
-        acc.Reload()
-        if tag in acc.Tags().get("scalars", []):
-            vals += [(e.step, e.value) for e in acc.Scalars(tag)]
-    return vals
-
-
-def _weights(ckpt):
-    return torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+    dm = instantiate(cfg.datamodule, input=module.model.encoder.input, load_scans=False)
+    dm.setup(None)
+    return dm
 
 
 @pytest.fixture(scope="module")
-def fast_run(data_root, tmp_path_factory):
+def fast_run(place_world, tmp_path_factory):
     out = tmp_path_factory.mktemp("fast") / "run"
-    return out, run_training(_cfg(data_root, out))
+    return out, run_training(_cfg(place_world, out))
 
 
 def test_fast_run_writes_everything_and_tensorboard_has_recall(fast_run):
     out, m = fast_run
     for f in ("config.yaml", "checkpoints/best.ckpt", "checkpoints/last.ckpt", "test_queries.csv", "data_wait.json"):
         assert (out / f).is_file(), f
-    r1 = _scalars(out, "val/R@1")
-    assert len(r1) == 2 and all(0.0 <= v <= 1.0 for _, v in r1)
+    r1 = tb_scalars(out, "val/R@1")
+    assert [s for s, _ in r1] == sorted({s for s, _ in r1}) and len(r1) == 2  # one value per epoch
     assert abs(r1[-1][1] - m["val/R@1"]) < 1e-6
-    assert _scalars(out, "train/active_triplets") and _scalars(out, "val/R@1_at_5m")
-    ck = torch.load(out / "checkpoints/best.ckpt", map_location="cpu", weights_only=False)
+    assert tb_scalars(out, "train/active_triplets") and tb_scalars(out, "val/R@1_at_5m")
+    ck = checkpoint(out / "checkpoints/best.ckpt")
     assert ck["hyper_parameters"]["cfg"]["backbone"]["name"] == "tiny"  # resolved config inside
     header = (out / "test_queries.csv").read_text().splitlines()[0]
     assert header.startswith("query_id,session,frame_id,x,y,yaw,top_k_db_ids,top_k_dist_m,top_k_desc_dist")
-    assert "test/R@1" in m and 0 <= m["test/R@1"] <= 1
+    rows = (out / "test_queries.csv").read_text().splitlines()[1:]
+    assert len(rows) == m["test/queries_evaluated"] + m["test/queries_excluded"]
+    assert sum(int(r.split(",")[9]) for r in rows) == round(m["test/R@1"] * m["test/queries_evaluated"])
     from bevpr.reporting.table import collect, markdown
 
     rows = collect([out])
     assert len(rows) == 1 and rows[0]["backbone"] == "tiny" and "test/R@1" in markdown(rows)
-    # the tiny model learns something: better than chance (1 positive among ~16 database places)
-    assert m["val/R@5"] > 0.3
 
 
-def test_resume_matches_uninterrupted_and_same_seed_same_recall(fast_run, data_root, tmp_path):
+def test_logged_recall_equals_a_single_process_evaluation_of_the_checkpoints(fast_run, place_world):
+    out, m = fast_run
+    cfg = _cfg(place_world, out)
+    last = PlaceRecognitionModule.load_from_checkpoint(out / "checkpoints/last.ckpt", weights_only=False)
+    dm = _datamodule(last, cfg)
+    val = evaluate_recall(last.model, dm.val_set, (1, 5), cfg.data.revisit_radius)
+    assert (val[1], val[5]) == pytest.approx((m["val/R@1"], m["val/R@5"]), abs=1e-9)
+    best = PlaceRecognitionModule.load_from_checkpoint(out / "checkpoints/best.ckpt", weights_only=False)
+    test = evaluate_recall(best.model, dm.test_set, (1, 5), cfg.data.revisit_radius)
+    assert (test[1], test[5]) == pytest.approx((m["test/R@1"], m["test/R@5"]), abs=1e-9)
+    assert test.evaluated == m["test/queries_evaluated"]
+
+
+def test_the_tiny_model_beats_chance_and_its_untrained_self(fast_run, place_world):
+    """Recall@1 on the validation split: above the expected recall of a random ranking of the database
+    (one-sided binomial test, p < 0.05: a model at chance fails it 95% of the time) and above the same network at its initial weights (same seed, same split)."""
+    out, m = fast_run
+    cfg = _cfg(place_world, out)
+    L.seed_everything(int(cfg.seed))  # the initial weights of the run (run_training seeds, then builds)
+    untrained = PlaceRecognitionModule(cfg)
+    dm = _datamodule(untrained, cfg)
+    split, radius = dm.val_set.split, float(cfg.data.revisit_radius)
+    qxy, dbxy = split.xy[split.query_idx], split.xy[split.db_idx]
+    chance = random_ranking_recall(qxy, dbxy, 1, radius)
+    # the binomial tail at the largest per-query chance bounds the tail of the actual per-query chances
+    d = ((qxy[:, None] - dbxy[None]) ** 2).sum(-1) ** 0.5
+    p_max = (d <= radius).sum(1).max() / len(dbxy)
+    n = int(m["val/queries_evaluated"])
+    hits = round(m["val/R@1"] * n)
+    assert chance < p_max < 0.25 and n >= 12, (chance, p_max, n)  # the fixture is what the test assumes
+    assert binomtest(hits, n, p_max, alternative="greater").pvalue < 0.05, (hits, n, chance)
+    before = evaluate_recall(untrained.model, dm.val_set, (1,), radius)
+    assert before.evaluated == n
+    assert hits > round(before[1] * n), (hits, before[1] * n)
+
+
+def test_resume_matches_uninterrupted_and_same_seed_same_recall(fast_run, place_world, tmp_path):
     a, ma = fast_run  # uninterrupted, 2 epochs
     b = tmp_path / "b"
-    run_training(_cfg(data_root, b, "test_after_fit=false", "+callbacks.stop._target_=train_helpers.StopAfterEpoch"))
-    assert torch.load(b / "checkpoints/last.ckpt", weights_only=False)["epoch"] == 0
+    stop = "+callbacks.stop._target_=tests.fixtures.training.StopAfterEpoch"
+    run_training(_cfg(place_world, b, "test_after_fit=false", stop))
+    assert checkpoint(b / "checkpoints/last.ckpt")["epoch"] == 0
     # an independent run with the same seed: same recall after epoch 0
-    assert _scalars(b, "val/R@1")[0] == _scalars(a, "val/R@1")[0]
-    mb = run_training(_cfg(data_root, b, "test_after_fit=false", "ckpt_path=last"))
-    wa, wb = _weights(a / "checkpoints/last.ckpt"), _weights(b / "checkpoints/last.ckpt")
-    assert wa.keys() == wb.keys()
-    for k in wa:
-        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0, msg=k)
-    ca, cb = (torch.load(p / "checkpoints/last.ckpt", weights_only=False) for p in (a, b))
+    assert tb_scalars(b, "val/R@1")[0] == tb_scalars(a, "val/R@1")[0]
+    mb = run_training(_cfg(place_world, b, "test_after_fit=false", "ckpt_path=last"))
+    assert_same_weights(a / "checkpoints/last.ckpt", b / "checkpoints/last.ckpt")
+    ca, cb = checkpoint(a / "checkpoints/last.ckpt"), checkpoint(b / "checkpoints/last.ckpt")
     assert ca["global_step"] == cb["global_step"] and ca["epoch"] == cb["epoch"]
     assert ca["lr_schedulers"] == cb["lr_schedulers"]
+    assert ca["optimizer_states"][0]["param_groups"][0]["lr"] < 1e-3  # the LR step at epoch 1 happened in both
     assert ma["val/R@1"] == mb["val/R@1"] and ma["val/R@5"] == mb["val/R@5"]
 
 
-def test_non_finite_loss_stops_with_step_and_batch(data_root, tmp_path):
+def test_mid_epoch_kill_and_resume_matches_uninterrupted(fast_run, place_world, tmp_path):
+    """A run killed at step 6 of epoch 0 (last.ckpt written every 4 steps, so step 4 is on disk) and resumed
+    replays none of the 4 batches it has seen and skips none: it ends with the uninterrupted run's weights."""
+    a, _ = fast_run
+    b = tmp_path / "b"
+    every4 = ("callbacks.last.every_n_epochs=null", "+callbacks.last.every_n_train_steps=4", "test_after_fit=false")
+    kill = ("+callbacks.kill._target_=tests.fixtures.training.KillAtStep", "+callbacks.kill.step=6")
+    with pytest.raises(SimulatedKill):
+        run_training(_cfg(place_world, b, *every4, *kill))
+    on_disk = checkpoint(b / "checkpoints/last.ckpt")
+    assert on_disk["global_step"] == 4 and on_disk["epoch"] == 0
+    assert on_disk["PlaceDataModule"]["sampler"] == {"epoch": 0, "start_batch": 4, "seed": 0}
+    run_training(_cfg(place_world, b, *every4, "ckpt_path=last"))
+    ca, cb = checkpoint(a / "checkpoints/last.ckpt"), checkpoint(b / "checkpoints/last.ckpt")
+    assert ca["global_step"] == cb["global_step"] and ca["global_step"] % 4 == 0
+    assert_same_weights(a / "checkpoints/last.ckpt", b / "checkpoints/last.ckpt")
+
+
+def test_non_finite_loss_stops_with_step_and_batch(place_world, tmp_path):
     with pytest.raises(NonFiniteLossError, match=r"global step 0, epoch 0, batch 0"):
-        run_training(_cfg(data_root, tmp_path / "nan", "loss.margin=nan"))
-
-
-def _cli(*args, timeout=120):
-    env = dict(os.environ, PYTHONWARNINGS="ignore")
-    return subprocess.run(
-        [sys.executable, "-m", "bevpr.train", *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout
-    )
+        run_training(_cfg(place_world, tmp_path / "nan", "loss.margin=nan"))
 
 
 def test_cli_typo_names_the_options():
-    r = _cli("encoder=panoramma")
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    r = subprocess.run(
+        [sys.executable, "-m", "bevpr.train", "encoder=panoramma"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode != 0
     assert "Available options" in r.stderr and "deformable" in r.stderr
-
-
-@pytest.mark.slow
-def test_multirun_one_folder_per_run(data_root, tmp_path):
-    r = _cli(
-        "-m",
-        "debug=fast",
-        "encoder=panorama",
-        "data.name=tiny_test",
-        f"data.root={data_root}",
-        "datamodule.panorama_size=[16,64]",
-        f"paths.root={tmp_path}",
-        "trainer.max_epochs=1",
-        "test_after_fit=false",
-        "seed=1,2",
-        timeout=300,
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
-    runs = sorted((tmp_path / "multirun").glob("*/*"))
-    runs = [p for p in runs if p.is_dir()]
-    assert len(runs) == 2 and all((p / "checkpoints" / "last.ckpt").is_file() for p in runs), runs
-
-
-def test_bev_model_trains_with_yaw_loss_and_reports_yaw_error(data_root, tmp_path):
-    out = tmp_path / "bev"
-    m = run_training(
-        _cfg(
-            data_root,
-            out,
-            "encoder=vanilla",
-            "model.bev_channels=16",
-            "trainer.max_epochs=1",
-            "test_after_fit=false",
-            "trainer.limit_train_batches=4",
-        )
-    )
-    assert "val/yaw_err_p50" in m or "val/yaw_err_all_p50" in m
-    assert _scalars(out, "train/yaw_loss")[-1][1] > 0

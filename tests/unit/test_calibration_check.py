@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from tests.fixtures import nclt_raw, oxford_raw  # noqa: E402
-
-from bevpr.data import calibration_check, nclt, oxford  # noqa: E402
-from bevpr.data.format import read_dataset  # noqa: E402
-from bevpr.geometry.transforms import rot_z  # noqa: E402
+from bevpr.data import calibration_check, nclt, oxford
+from bevpr.data.format import read_dataset
+from bevpr.geometry.transforms import rot_z
+from tests.fixtures import nclt_raw, oxford_raw
 
 
 def _nclt(tmp: Path):

@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from tests.fixtures.images import bright_centroid  # noqa: E402
-from tests.fixtures.own_rig_raw import CAMS, write_own_rig  # noqa: E402
-
-from bevpr.data import calibration_check, own_rig  # noqa: E402
-from bevpr.data.format import read_dataset  # noqa: E402
-from bevpr.data.raw_utils import CalibrationMismatchError, RawDataError  # noqa: E402
+from bevpr.data import calibration_check, own_rig
+from bevpr.data.format import read_dataset
+from bevpr.data.raw_utils import CalibrationMismatchError, RawDataError
+from tests.fixtures.images import bright_centroid
+from tests.fixtures.own_rig_raw import CAMS, write_own_rig
 
 
 def test_own_rig_converts_and_dots_match(tmp_path):

@@ -1,22 +1,22 @@
-"""DataModule, dataset samples, panorama and random-yaw augmentation (training engineer)."""
+"""DataModule, dataset samples, panorama and random-yaw augmentation."""
 
 import math
 
 import numpy as np
 import pytest
 import torch
-from place_data_helpers import data_config, make_rig, write_place_dataset
 
 from bevpr.data import keys
 from bevpr.data.augment import rotate_body_frame
 from bevpr.data.datamodule import PlaceDataModule
 from bevpr.data.format import PlaceDatasetError
 from bevpr.data.panorama import PanoramaProjector, roll_for_yaw, yaw_to_columns
+from tests.fixtures.place_world import data_config, make_rig, write_place_dataset
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return write_place_dataset(tmp_path_factory.mktemp("pd"), length=120.0, step=1.5, with_scans=True)
+def root(place_world):
+    return place_world
 
 
 def _dm(root, **kw):

@@ -1,4 +1,4 @@
-"""Recall@N on hand-computed cases, FAISS index, yaw error summary (training engineer)."""
+"""Recall@N on hand-computed cases, FAISS index, yaw error summary."""
 
 import numpy as np
 import pytest

@@ -6,16 +6,13 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 
 import bevpr  # noqa: F401
 from bevpr.models.build import build_place_model
+from tests.fixtures.config import CONF, compose_train
 
-REPO = Path(__file__).resolve().parents[2]
-CONF = REPO / "conf"
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
 
 # experiment -> (encoder target class, aggregator class, fusion mode)
@@ -41,11 +38,6 @@ TINY_ENCODER = {
     "Deformable": ["encoder.grid_size=8", "encoder.num_anchors=2", "encoder.num_layers=1"],
     "Panorama": ["encoder.out_channels=16"],
 }
-
-
-def compose_train(*overrides, hydra_cfg=False):
-    with initialize_config_dir(str(CONF), version_base="1.3"):
-        return compose("train", overrides=list(overrides), return_hydra_config=hydra_cfg)
 
 
 def test_every_experiment_is_listed_and_global():

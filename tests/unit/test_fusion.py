@@ -4,12 +4,10 @@ and refusals, PlaceModel end to end (tiny sizes, CPU)."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 import bevpr  # noqa: F401  (registers the OmegaConf resolvers)
 from bevpr.models.aggregators import DFTHead, GeMHead
@@ -18,8 +16,8 @@ from bevpr.models.fusion import LateFusion, MiddleFusion
 from bevpr.models.lidar.cylinder_sparse import spconv_available
 from bevpr.models.lidar.polar_pillars import PolarPillarsEncoder
 from bevpr.models.lidar.range_image import range_image
+from tests.fixtures.config import compose_train
 
-CONF = str(Path(__file__).resolve().parents[2] / "conf")
 R, S = 16, 48
 
 
@@ -44,11 +42,6 @@ def lidar_enc(C=6):
         hidden_channels=8,
         num_blocks=1,
     ).eval()
-
-
-def compose_cfg(*overrides):
-    with initialize_config_dir(config_dir=CONF, version_base=None):
-        return compose("train", overrides=list(overrides))
 
 
 # --- middle fusion -----------------------------------------------------------------------------------
@@ -196,7 +189,7 @@ def test_late_fusion_descriptor_and_branches():
 @pytest.mark.parametrize("fusion,needs", [("none", False), ("lidar", True), ("late", True)])
 def test_fusion_configs_declare_needs_lidar(fusion, needs):
     enc = "panorama" if fusion == "late" else "vanilla"
-    cfg = compose_cfg(f"encoder={enc}", f"fusion={fusion}", "debug=fast")
+    cfg = compose_train(f"encoder={enc}", f"fusion={fusion}", "debug=fast")
     assert cfg.fusion.needs_lidar is needs
     assert cfg.aggregator.in_channels == cfg.fusion.out_channels
     if fusion == "lidar":
@@ -206,7 +199,7 @@ def test_fusion_configs_declare_needs_lidar(fusion, needs):
 
 
 def test_default_fusion_channels_are_the_papers_128_plus_128():
-    cfg = compose_cfg("encoder=deformable", "fusion=lidar")
+    cfg = compose_train("encoder=deformable", "fusion=lidar")
     assert (cfg.fusion.visual_channels, cfg.fusion.lidar_channels, cfg.fusion.out_channels) == (128, 128, 256)
     assert cfg.fusion.lidar_encoder._target_.endswith("PolarPillarsEncoder")
 
@@ -220,7 +213,7 @@ def test_default_fusion_channels_are_the_papers_128_plus_128():
     ],
 )
 def test_meaningless_fusion_combinations_are_refused(encoder, fusion, match):
-    cfg = compose_cfg(f"encoder={encoder}", f"fusion={fusion}", "debug=fast")
+    cfg = compose_train(f"encoder={encoder}", f"fusion={fusion}", "debug=fast")
     with pytest.raises(ConfigError, match=match):
         build_place_model(cfg)
 
@@ -248,7 +241,7 @@ def bev_batch(B=2, V=2, hw=(32, 64), P=500):
 
 @pytest.mark.parametrize("encoder", ["vanilla", "deformable"])
 def test_place_model_with_middle_fusion_end_to_end(encoder):
-    cfg = compose_cfg(
+    cfg = compose_train(
         f"encoder={encoder}",
         "fusion=lidar",
         "debug=fast",
@@ -271,7 +264,7 @@ def test_place_model_with_middle_fusion_end_to_end(encoder):
 
 
 def test_place_model_with_late_fusion_end_to_end():
-    cfg = compose_cfg("encoder=panorama", "fusion=late", "debug=fast", "fusion.range_image.cols=64")
+    cfg = compose_train("encoder=panorama", "fusion=late", "debug=fast", "fusion.range_image.cols=64")
     model = build_place_model(cfg).train()
     hp, wp = cfg.datamodule.panorama_size
     batch = {
@@ -288,7 +281,7 @@ def test_place_model_with_late_fusion_end_to_end():
 
 @pytest.mark.skipif(not spconv_available(), reason="spconv not installed (optional extra `sparse`)")
 def test_cylinder_sparse_composes_and_runs_inference():
-    cfg = compose_cfg(
+    cfg = compose_train(
         "encoder=vanilla",
         "fusion=lidar",
         "lidar=cylinder_sparse",

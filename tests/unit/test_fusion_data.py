@@ -4,7 +4,6 @@ a stored scan never reach the model's weights; over-cap scans are subsampled, no
 from __future__ import annotations
 
 import numpy as np
-import place_data_helpers  # noqa: E402  (tests/unit helper of the training engineer)
 import pytest
 import torch
 
@@ -13,17 +12,18 @@ from bevpr.data.datamodule import PlaceDataModule
 from bevpr.data.format import PlaceDatasetError
 from bevpr.models.lidar.points import sanitize_points
 from bevpr.models.lidar.polar_pillars import PolarPillarsEncoder
+from tests.fixtures import place_world
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
-    return place_data_helpers.write_place_dataset(
+    return place_world.write_place_dataset(
         tmp_path_factory.mktemp("fusion_data") / "ds", step=6.0, length=120.0, width=32, height=16, with_scans=True
     )
 
 
 def datamodule(root, **over):
-    data = place_data_helpers.data_config(root, image_size=[16, 32], **over)
+    data = place_world.data_config(root, image_size=[16, 32], **over)
     return PlaceDataModule(data, batch_size=4, num_workers=0, load_scans=True, augment={"enabled": False})
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import struct
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,15 +11,14 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from tests.fixtures.images import bright_centroid  # noqa: E402
-from tests.fixtures.nclt_raw import make_cfg, write_nclt_raw  # noqa: E402
-
-from bevpr.data import nclt  # noqa: E402
-from bevpr.data.format import read_dataset  # noqa: E402
-from bevpr.data.raw_utils import CalibrationMismatchError, RawDataError  # noqa: E402
-from bevpr.geometry.camera import project_points  # noqa: E402
-from bevpr.geometry.transforms import euler_to_matrix, quat_to_matrix, yaw_of_quat  # noqa: E402
+from bevpr.data import nclt
+from bevpr.data.format import read_dataset
+from bevpr.data.raw_utils import CalibrationMismatchError, RawDataError
+from bevpr.geometry.camera import project_points
+from bevpr.geometry.transforms import euler_to_matrix, quat_to_matrix, yaw_of_quat
+from tests.fixtures.config import compose, compose_train
+from tests.fixtures.images import bright_centroid
+from tests.fixtures.nclt_raw import make_cfg, write_nclt_raw
 
 SESSIONS = ("2012-02-04", "2012-03-17")
 
@@ -234,12 +232,9 @@ def test_conversion_resumes_and_skips_written_frames(tmp_path):
 def test_prepare_entry_point(tmp_path, workers):
     """`python -m bevpr.prepare data=nclt ...` as composed by Hydra (workers=2: a spawned process pool,
     slow on 2 cores because each worker imports torch)."""
-    from hydra import compose, initialize_config_dir
-
     from bevpr.prepare import run_prepare
 
     fx = write_nclt_raw(tmp_path / "raw", sessions=("2012-02-04",), n_frames=4)
-    conf_dir = str(Path(__file__).resolve().parents[2] / "conf")
     overrides = [
         "data=nclt",
         f"data.raw_root={fx.raw}",
@@ -251,9 +246,7 @@ def test_prepare_entry_point(tmp_path, workers):
         "data.convert.u2d_name='U2D_Cam{cam}_40X32.txt'",
         f"options.workers={workers}",
     ]
-    with initialize_config_dir(config_dir=conf_dir, version_base="1.3"):
-        cfg = compose(config_name="prepare", overrides=overrides)
-        root = run_prepare(cfg)
+    root = run_prepare(compose("prepare", *overrides))
     sess = read_dataset(root)["2012-02-04"]
     assert len(sess) == 4 and sess.calibration.camera_names == [f"Cam{c}" for c in range(1, 6)]
     assert sess.load_images(0)[0].shape == (16, 21, 3)
@@ -261,11 +254,7 @@ def test_prepare_entry_point(tmp_path, workers):
 
 @pytest.mark.parametrize("name", ["nclt", "oxford"])
 def test_data_configs_compose_with_train(name):
-    from hydra import compose, initialize_config_dir
-
-    conf_dir = str(Path(__file__).resolve().parents[2] / "conf")
-    with initialize_config_dir(config_dir=conf_dir, version_base="1.3"):
-        cfg = compose(config_name="train", overrides=[f"data={name}"])
+    cfg = compose_train(f"data={name}")
     d = OmegaConf.to_container(cfg.data, resolve=True)
     assert d["train_sessions"] == d["sessions"] and d["bev_range"] == 70.0
     assert d["val"]["database"] == d["test"]["database"] == d["sessions"][0]

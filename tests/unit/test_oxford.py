@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import cv2
@@ -12,15 +11,13 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from tests.fixtures.images import bright_centroid  # noqa: E402
-from tests.fixtures.oxford_raw import BACKGROUND_RGB, CAMERAS, E0, N0, make_cfg, mosaic, vehicle_pose, write_oxford_raw  # noqa: E402
-
-from bevpr.data import oxford  # noqa: E402
-from bevpr.data.format import read_dataset  # noqa: E402
-from bevpr.data.raw_utils import CalibrationMismatchError, RawDataError, interpolate_poses  # noqa: E402
-from bevpr.geometry.camera import project_points  # noqa: E402
-from bevpr.geometry.transforms import matrix_to_quat, quat_to_matrix, yaw_of_quat  # noqa: E402
+from bevpr.data import oxford
+from bevpr.data.format import read_dataset
+from bevpr.data.raw_utils import CalibrationMismatchError, RawDataError, interpolate_poses
+from bevpr.geometry.camera import project_points
+from bevpr.geometry.transforms import matrix_to_quat, quat_to_matrix, yaw_of_quat
+from tests.fixtures.images import bright_centroid
+from tests.fixtures.oxford_raw import BACKGROUND_RGB, CAMERAS, E0, N0, make_cfg, mosaic, vehicle_pose, write_oxford_raw
 
 SESSIONS = ("2019-01-11-13-24-51", "2019-01-15-13-06-37")
 F = np.diag([1.0, -1.0, -1.0, 1.0])

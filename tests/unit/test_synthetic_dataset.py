@@ -7,30 +7,25 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
 
 from bevpr.data.format import read_dataset, read_dataset_manifest
 from bevpr.data.synthetic import dataset_dir, ensure_synthetic, prepare_synthetic, synthetic_config
 from bevpr.data.synthetic import generate as gen
 from bevpr.data.synthetic.generate import build_state, render_frame
 from bevpr.prepare import run_prepare
-
-CONF = str(Path(__file__).resolve().parents[2] / "conf")
+from tests.fixtures.config import compose
 
 
 def compose_prepare(tmp_path, *overrides):
-    with initialize_config_dir(CONF, version_base="1.3"):
-        return compose(
-            "prepare",
-            overrides=[
-                "data=synthetic",
-                f"data.root={tmp_path}",
-                "data.world.size=tiny",
-                "data.image_size=[24,48]",
-                "data.world.lidar.beams=16",
-                *overrides,
-            ],
-        )
+    return compose(
+        "prepare",
+        "data=synthetic",
+        f"data.root={tmp_path}",
+        "data.world.size=tiny",
+        "data.image_size=[24,48]",
+        "data.world.lidar.beams=16",
+        *overrides,
+    )
 
 
 @pytest.fixture(scope="module")

@@ -1,15 +1,12 @@
-"""Composition of conf/train.yaml with every option of every group (training engineer)."""
-
-from pathlib import Path
+"""Composition of conf/train.yaml with every option of every group."""
 
 import pytest
-from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import OmegaConf
 
 import bevpr  # noqa: F401  (resolvers)
+from tests.fixtures.config import CONF, compose
 
-CONF = Path(__file__).resolve().parents[2] / "conf"
 GROUPS = [
     "data",
     "backbone",
@@ -32,8 +29,7 @@ def _options(group):
 
 
 def _compose(overrides, name="train", hydra_cfg=False):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(name, overrides=overrides, return_hydra_config=hydra_cfg)
+    return compose(name, *overrides, hydra_cfg=hydra_cfg)
 
 
 def _resolve(cfg):

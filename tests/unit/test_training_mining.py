@@ -1,4 +1,4 @@
-"""Batch-hard mining and the triplet loss on hand-built cases (training engineer)."""
+"""Batch-hard mining and the triplet loss on hand-built cases."""
 
 import torch
 
