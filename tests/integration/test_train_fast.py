@@ -164,3 +164,32 @@ def test_cli_typo_names_the_options():
     )
     assert r.returncode != 0
     assert "Available options" in r.stderr and "deformable" in r.stderr
+
+
+def test_multirun_one_folder_per_run_with_its_own_config(place_world, tmp_path):
+    """``-m seed=1,2``: the basic launcher runs both jobs, each in its own folder, each with its own resolved
+    config, and the seeds took effect (different initial weights, hence different trained weights)."""
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    over = ["debug=fast", "encoder=panorama", "data.name=tiny_test", f"data.root={place_world}"]
+    over += ["datamodule.panorama_size=[16,64]", f"paths.root={tmp_path}", "trainer.max_epochs=1"]
+    over += ["trainer.limit_train_batches=2", "test_after_fit=false", "logger=none", "callbacks.recall.grid_queries=0"]
+    r = subprocess.run(
+        [sys.executable, "-m", "bevpr.train", "-m", *over, "seed=1,2"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    runs = sorted(p for p in (tmp_path / "multirun").glob("*/*") if p.is_dir())
+    assert len(runs) == 2 and runs[0].name.startswith("0_") and runs[1].name.startswith("1_"), runs
+    assert "seed=1" in runs[0].name.split(",") and "seed=2" in runs[1].name.split(","), runs
+    cfgs = [checkpoint(p / "checkpoints/last.ckpt")["hyper_parameters"]["cfg"] for p in runs]
+    assert [c["seed"] for c in cfgs] == [1, 2] and [c["datamodule"]["seed"] for c in cfgs] == [1, 2]
+    assert [c["paths"]["output_dir"] for c in cfgs] == [str(p) for p in runs]
+    for c in cfgs:  # nothing else differs
+        c.pop("seed"), c["datamodule"].pop("seed"), c.pop("paths")
+    assert cfgs[0] == cfgs[1]
+    w1, w2 = (checkpoint(p / "checkpoints/last.ckpt")["state_dict"] for p in runs)
+    assert any(not (w1[k] == w2[k]).all() for k in w1)
