@@ -2,7 +2,8 @@
 
 The run folder (``hydra.run.dir``; one per job in a multirun) receives ``config.yaml`` (the resolved
 config), ``checkpoints/{best,last}.ckpt`` (best on ``val/R@1``), TensorBoard logs under
-``tensorboard/``, ``data_wait.json``, and after the test ``test_queries.csv`` / ``test_metrics.json``.
+``tensorboard/``, ``data_wait.json``, and after the test ``test_queries.csv`` / ``test_metrics.json`` /
+``test_summary.json`` (:mod:`bevpr.reporting.run_files`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.data.inputs import build_datamodule
 
 log = logging.getLogger(__name__)
 
@@ -63,14 +65,8 @@ def run_training(cfg: DictConfig) -> dict:
     L.seed_everything(int(cfg.seed), workers=True)
 
     module = PlaceRecognitionModule(cfg)
-    model = module.model
     dm_cfg = cfg.datamodule
-    overrides = {}
-    if dm_cfg.get("input") is None:
-        overrides["input"] = getattr(model.encoder, "input", "images")
-    if dm_cfg.get("load_scans") is None:
-        overrides["load_scans"] = bool(getattr(model, "needs_lidar", False))
-    datamodule = instantiate(dm_cfg, **overrides)
+    datamodule = build_datamodule(dm_cfg, module.model.input_spec)
 
     callbacks = _instantiate_callbacks(cfg.get("callbacks"))
     logger = None
@@ -86,6 +82,9 @@ def run_training(cfg: DictConfig) -> dict:
             if isinstance(cb, L.pytorch.callbacks.ModelCheckpoint) and cb.monitor and cb.best_model_path:
                 best = cb.best_model_path
         res = trainer.test(module, datamodule=datamodule, ckpt_path=best or None, weights_only=False)
+        from bevpr.reporting.run_files import write_recall_results
+
+        write_recall_results(trainer, output_dir, ("test",))  # test_metrics.json, test_summary.json, test_queries.csv
         if res:
             metrics.update({k: float(v) for k, v in res[0].items()})
     if logger is not None and hasattr(logger, "log_hyperparams"):

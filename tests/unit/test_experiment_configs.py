@@ -40,6 +40,13 @@ TINY_ENCODER = {
 }
 
 
+FUSION_MODES = {None: "none", "bevpr.models.fusion.MiddleFusion": "middle", "bevpr.models.fusion.LateFusion": "late"}
+
+
+def fusion_mode(cfg) -> str:
+    return FUSION_MODES[cfg.fusion.get("_target_")]
+
+
 def test_every_experiment_is_listed_and_global():
     assert sorted(EXPECTED) == EXPERIMENTS
     for name in EXPERIMENTS:
@@ -51,7 +58,7 @@ def test_experiment_composes_and_builds(name):
     enc, agg, fusion = EXPECTED[name]
     cfg = compose_train(f"+experiment={name}")
     assert cfg.encoder._target_.endswith(enc) and cfg.aggregator._target_.endswith(agg)
-    assert cfg.fusion.mode == fusion
+    assert fusion_mode(cfg) == fusion
     assert cfg.paths.root == f"outputs/experiments/{name}"
     kind = enc.replace("BEVEncoder", "").replace("Encoder", "")
     small = compose_train(f"+experiment={name}", *TINY, *TINY_ENCODER[kind])
@@ -62,7 +69,9 @@ def test_experiment_composes_and_builds(name):
 @pytest.mark.parametrize("name,data", [("table2_deformable_fusion", "nclt"), ("table1_panorama_fusion", "oxford")])
 def test_experiments_compose_with_the_paper_datasets(name, data):
     c = compose_train(f"+experiment={name}", f"data={data}")
-    assert c.data.name == data and c.encoder._target_.endswith(EXPECTED[name][0]) and c.fusion.mode == EXPECTED[name][2]
+    assert (
+        c.data.name == data and c.encoder._target_.endswith(EXPECTED[name][0]) and fusion_mode(c) == EXPECTED[name][2]
+    )
 
 
 @pytest.mark.parametrize(

@@ -9,21 +9,12 @@ the LiDAR frame (the caller moves them into the body frame).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
-from bevpr.data.synthetic.scene import (
-    BOX,
-    CYL,
-    ELL,
-    GROUND,
-    LIDAR_REFLECTIVITY,
-    NONE,
-    Mat,
-    Scene,
-    cast_rays,
-    tile_groups,
-)
+from bevpr.data.synthetic.raycast import BOX, CYL, ELL, GROUND, NONE, cast_rays, tile_groups
+from bevpr.data.synthetic.scene import LIDAR_REFLECTIVITY, Mat, Scene
 from bevpr.data.synthetic.textures import (
     FOLIAGE_COLORS,
     GROUND_LIDAR,
@@ -46,7 +37,9 @@ class Appearance:
         brightness: global gain. cast: (3,) RGB gain (colour cast). sun_azimuth_deg /
         sun_elevation_deg: light direction in the map frame. ambient / sun: light strengths.
         noise_sigma: sensor noise std in [0, 1] intensity units. fog_distance: haze e-folding
-        distance, metres. sky_top / sky_horizon: (3,) sky colours. season: summer | autumn | winter.
+        distance, metres. sky_top / sky_horizon: (3,) sky colours. cloud: cloud opacity in [0, 1].
+        ego_light: strength of light carried by the vehicle (headlights, night), falling off as
+        1 / (1 + (d / ego_light_range)^2) with distance d (metres). season: summer | autumn | winter.
     """
 
     brightness: float = 1.0
@@ -59,6 +52,9 @@ class Appearance:
     fog_distance: float = 120.0
     sky_top: tuple[float, float, float] = (0.35, 0.55, 0.85)
     sky_horizon: tuple[float, float, float] = (0.75, 0.82, 0.9)
+    cloud: float = 0.6
+    ego_light: float = 0.0
+    ego_light_range: float = 12.0
     season: str = "summer"
     ground_pal: np.ndarray = field(init=False, repr=False)
     foliage_pal: np.ndarray = field(init=False, repr=False)
@@ -136,11 +132,19 @@ def shadow_raster(scene: Scene, sun_dir: np.ndarray, ground: GroundMap) -> np.nd
 def pixel_rays(K: np.ndarray, height: int, width: int) -> np.ndarray:
     """Unit ray directions (H*W, 3) in the OpenCV camera frame through pixel centres (row-major)."""
     K = np.asarray(K, dtype=np.float64)
+    return _pixel_rays(K.tobytes(), int(height), int(width))
+
+
+@lru_cache(maxsize=16)
+def _pixel_rays(K_bytes: bytes, height: int, width: int) -> np.ndarray:  # per camera, once per process
+    K = np.frombuffer(K_bytes, dtype=np.float64).reshape(3, 3)
     v, u = np.meshgrid(np.arange(height, dtype=np.float64), np.arange(width, dtype=np.float64), indexing="ij")
     x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0]
     y = (v - K[1, 2]) / K[1, 1]
     d = np.stack([x, y, np.ones_like(x)], axis=-1).reshape(-1, 3)
-    return (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    d.flags.writeable = False
+    return d
 
 
 def albedo(scene: Scene, tex: Textures, app: Appearance, hits) -> tuple[np.ndarray, np.ndarray]:
@@ -231,8 +235,8 @@ def sky_color(dirs: np.ndarray, app: Appearance) -> np.ndarray:
     sky = hor * (1 - e) + top * e
     z = np.maximum(dirs[:, 2], 0.05)
     cloud = value_noise2(dirs[:, 0] / z, dirs[:, 1] / z, 0.6, seed=9)
-    cloud = np.clip((cloud - 0.55) * 3.0, 0, 1)[:, None] * (dirs[:, 2:3] > 0)
-    return sky * (1 - 0.6 * cloud) + 0.95 * cloud * 0.6
+    cloud = np.clip((cloud - 0.55) * 3.0, 0, 1)[:, None] * (dirs[:, 2:3] > 0) * np.float32(app.cloud)
+    return sky * (1 - cloud) + 0.95 * cloud
 
 
 def render_camera(
@@ -269,12 +273,17 @@ def render_camera(
     if g.any() and tex.shadow is not None:
         lam[g] = np.where(tex.shadowed(hits.point[g, 0], hits.point[g, 1]), 0.0, lam[g])
     light = app.ambient * (0.75 + 0.25 * hits.normal[:, 2]) + app.sun * lam
+    if app.ego_light > 0:  # light from the vehicle: facing surfaces, falling off with distance
+        facing = np.abs(np.sum(hits.normal * dirs, axis=1))
+        d = np.where(np.isfinite(hits.t), hits.t, np.float32(1e6)) / np.float32(app.ego_light_range)
+        light = light + np.float32(app.ego_light) * facing / (1.0 + d * d)
     shaded = col * light[:, None]
     fog = np.exp(-np.where(np.isfinite(hits.t), hits.t, 0.0) / app.fog_distance)[:, None]
     hor = np.asarray(app.sky_horizon, np.float32)
     shaded = shaded * fog + hor * (1 - fog)
     sky = hits.kind == NONE
-    out = np.where(sky[:, None], sky_color(dirs, app), shaded)
+    out = shaded
+    out[sky] = sky_color(dirs[sky], app)
     out = out * np.asarray(app.cast, np.float32) * (app.brightness * gain)
     if rng is not None and app.noise_sigma > 0:
         out = out + rng.normal(0.0, app.noise_sigma, out.shape).astype(np.float32)
