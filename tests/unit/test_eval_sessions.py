@@ -1,10 +1,10 @@
 """Evaluation splits with several query sessions; unknown sessions are refused naming the key."""
 
 import pytest
-from place_data_helpers import data_config, write_place_dataset
 
 from bevpr.data.datamodule import PlaceDataModule
 from bevpr.data.format import PlaceDatasetError
+from tests.fixtures.place_world import data_config, write_place_dataset
 
 
 @pytest.fixture(scope="module")

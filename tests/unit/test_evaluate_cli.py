@@ -8,10 +8,10 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
-from place_data_helpers import data_config, write_place_dataset
 
 from bevpr.data.format import PlaceDatasetError
 from bevpr.evaluate import merge_into_checkpoint_config, plain_overrides_to_forced, run_evaluation
+from tests.fixtures.place_world import data_config, write_place_dataset
 
 CONF = str(Path(__file__).resolve().parents[2] / "conf")
 TINY_MODEL = [

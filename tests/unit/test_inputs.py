@@ -9,13 +9,13 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
-from place_data_helpers import data_config, write_place_dataset
 
 import bevpr  # noqa: F401  (registers the OmegaConf resolvers)
 from bevpr.data import keys
 from bevpr.data.inputs import InputSpec, build_datamodule
 from bevpr.errors import ConfigError
 from bevpr.models.build import build_place_model
+from tests.fixtures.place_world import data_config, write_place_dataset
 
 CONF = str(Path(__file__).resolve().parents[2] / "conf")
 SMALL = ["debug=fast", "model.num_rings=16", "model.num_sectors=32"]
