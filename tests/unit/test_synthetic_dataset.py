@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
 
 from bevpr.data.format import read_dataset, read_dataset_manifest
 from bevpr.data.synthetic import cache as cache_mod
@@ -16,23 +15,19 @@ from bevpr.data.synthetic import dataset_dir, dataset_key, ensure_synthetic, ses
 from bevpr.data.synthetic import workers as gen
 from bevpr.data.synthetic.generate import build_state, render_frame
 from bevpr.prepare import run_prepare
-
-CONF = str(Path(__file__).resolve().parents[2] / "conf")
+from tests.fixtures.config import compose
 
 
 def compose_prepare(tmp_path, *overrides):
-    with initialize_config_dir(CONF, version_base="1.3"):
-        return compose(
-            "prepare",
-            overrides=[
-                "data=synthetic",
-                f"data.root={tmp_path}",
-                "data.world.size=tiny",
-                "data.image_size=[24,48]",
-                "data.world.lidar.beams=16",
-                *overrides,
-            ],
-        )
+    return compose(
+        "prepare",
+        "data=synthetic",
+        f"data.root={tmp_path}",
+        "data.world.size=tiny",
+        "data.image_size=[24,48]",
+        "data.world.lidar.beams=16",
+        *overrides,
+    )
 
 
 def units_on_disk(root: Path) -> set[tuple[str, str]]:
