@@ -12,3 +12,8 @@ class UserError(Exception):
 
 class ConfigError(UserError, ValueError):
     """A config value or a combination of config choices that has no meaning; the message names the keys."""
+
+
+class PlaceDatasetError(UserError, ValueError):
+    """Invalid place-dataset or raw-dataset content; the message names the file and the field
+    (re-exported by :mod:`bevpr.data.format`, where it is usually imported from)."""
