@@ -23,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
 from bevpr.cli import hydra_entry, run_cli
+from bevpr.errors import ConfigError
 from bevpr.evaluate import (
     _COMMAND,
     build_datamodule,
@@ -58,11 +59,11 @@ def benchmark_suites(cfg: DictConfig, data: DictConfig) -> list[dict]:
     towns = [int(s) for s in (cfg.get("towns") or [])]
     for seed in towns:
         if seed == int(data.seed):
-            raise ValueError(f"benchmark.towns: {seed} is the checkpoint's own town (data.seed={data.seed})")
+            raise ConfigError(f"benchmark.towns: {seed} is the checkpoint's own town (data.seed={data.seed})")
         suites.append({"name": f"town{seed}", "overrides": {"data.seed": seed}, "sessions": town_sessions})
     for rig in cfg.get("rigs") or []:
         if not towns:
-            raise ValueError("benchmark.rigs: give at least one held-out town (towns=[...]) to place the rig in")
+            raise ConfigError("benchmark.rigs: give at least one held-out town (towns=[...]) to place the rig in")
         over = {"data.seed": towns[0], "data.rig": rig}
         suites.append({"name": f"town{towns[0]}-{rig}", "overrides": over, "sessions": town_sessions})
     return suites

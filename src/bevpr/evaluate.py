@@ -24,6 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
 from bevpr.cli import hydra_entry, run_cli
 from bevpr.data.inputs import build_datamodule as datamodule_for_model
+from bevpr.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +90,7 @@ def merge_into_checkpoint_config(train_cfg: DictConfig, cfg: DictConfig, forced:
                 continue
             if not isinstance(node, DictConfig) or leaf not in node:
                 known = sorted(node.keys()) if isinstance(node, DictConfig) else []
-                raise ValueError(
+                raise ConfigError(
                     f"{key}: not a key of the checkpoint's config (known under {parent}: {known}); "
                     f"add it with +{key}=<value> if that is meant"
                 )
@@ -121,7 +122,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     from bevpr.reporting.run_files import atomic_write_text, write_recall_results
 
     if cfg.split not in ("test", "val"):
-        raise ValueError(f"split must be 'test' or 'val', got '{cfg.split}'")
+        raise ConfigError(f"split must be 'test' or 'val', got '{cfg.split}'")
     module, train_cfg = load_module(cfg.ckpt_path)
     merged = merge_into_checkpoint_config(OmegaConf.create(train_cfg), cfg, user_added_keys())
     datamodule = build_datamodule(module, merged)

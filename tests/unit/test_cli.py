@@ -97,6 +97,9 @@ def test_config_mistakes_name_the_key(monkeypatch, capsys, tmp_path):
     code, err = run_entry(monkeypatch, capsys, evaluate, f"hydra.run.dir={tmp_path}")  # ckpt_path: ???
     assert code == EXIT_USER_ERROR
     assert_one_clear_message(err, "ckpt_path")
+    code, err = run_entry(monkeypatch, capsys, evaluate, "ckpt_path=x.ckpt", "split=train", f"hydra.run.dir={tmp_path}")
+    assert code == EXIT_USER_ERROR
+    assert_one_clear_message(err, "split must be 'test' or 'val', got 'train'")
 
 
 def test_bad_paths_and_bad_data_name_the_file(monkeypatch, capsys, tmp_path):

@@ -13,6 +13,8 @@ from dataclasses import dataclass, fields, replace
 import faiss
 import numpy as np
 
+from bevpr.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 KINDS = ("flat", "hnsw", "ivf_pq")
@@ -47,12 +49,12 @@ class IndexSpec:
 
     def __post_init__(self):
         if self.kind not in KINDS:
-            raise ValueError(f"index.kind: '{self.kind}' is not one of {'|'.join(KINDS)}")
+            raise ConfigError(f"index.kind: '{self.kind}' is not one of {'|'.join(KINDS)}")
         if self.hnsw_storage not in ("flat", "sq8", "pq"):
-            raise ValueError(f"index.hnsw_storage: '{self.hnsw_storage}' is not one of flat|sq8|pq")
+            raise ConfigError(f"index.hnsw_storage: '{self.hnsw_storage}' is not one of flat|sq8|pq")
         for k in ("rerank", "hnsw_m", "ef_construction", "ef_search", "nprobe", "pq_nbits", "train_size", "chunk_size"):
             if int(getattr(self, k)) < 1:
-                raise ValueError(f"index.{k}: must be a positive integer, got {getattr(self, k)}")
+                raise ConfigError(f"index.{k}: must be a positive integer, got {getattr(self, k)}")
 
     @classmethod
     def from_config(cls, cfg: Mapping | None) -> IndexSpec:
@@ -61,7 +63,7 @@ class IndexSpec:
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(cfg) - names - {"_target_"})
         if unknown:
-            raise ValueError(f"index: unknown key(s) {unknown}; expected some of {sorted(names)}")
+            raise ConfigError(f"index: unknown key(s) {unknown}; expected some of {sorted(names)}")
         return cls(**{k: v for k, v in cfg.items() if k in names})
 
     def factory(self, dim: int, n: int) -> str:
@@ -70,7 +72,7 @@ class IndexSpec:
             return "Flat"
         pq_m = self.pq_m or _divisor_near(dim, max(dim // 4, 1))
         if dim % pq_m:
-            raise ValueError(f"index.pq_m: {pq_m} does not divide the stored descriptor dimension {dim}")
+            raise ConfigError(f"index.pq_m: {pq_m} does not divide the stored descriptor dimension {dim}")
         if self.kind == "hnsw":
             storage = {"flat": "", "sq8": "_SQ8", "pq": f"_PQ{pq_m}x{self.pq_nbits}"}[self.hnsw_storage]
             return f"HNSW{self.hnsw_m}{storage}"

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bevpr.errors import ConfigError
 from bevpr.inference.bev_projection import BEVProjection
 from bevpr.inference.errors import LocalizeError
 from bevpr.inference.index import IndexSpec
@@ -57,7 +58,7 @@ def build_map(
     complete). ``index``: the index kind and settings (None: exact flat); DFT descriptors are packed.
     """
     if polar not in ("auto", "store", "recompute"):
-        raise ValueError(f"build_map: polar must be 'auto', 'store' or 'recompute', got '{polar}'")
+        raise ConfigError(f"build_map: polar (map.polar) must be 'auto', 'store' or 'recompute', got '{polar}'")
     ds = loc.dataset(dataset_root, session, region)
     N = len(ds)
     split, sess = ds.split, ds.split.sessions[0]
