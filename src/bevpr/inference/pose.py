@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 
 from bevpr.geometry.polar import cartesian_to_polar
+from bevpr.geometry.transforms import wrap_angle
 from bevpr.models.yaw import phase_correlation
 
 
@@ -314,7 +315,7 @@ def estimate_relative_pose(
     t = shift.double() * torch.tensor(
         [2.0 * bev_range / X, 2.0 * bev_range / Y], dtype=torch.float64, device=shift.device
     )
-    yaw = torch.remainder(yaw.double() + math.pi, 2 * math.pi) - math.pi
+    yaw = wrap_angle(yaw.double())
     return RelativePose(
         yaw=yaw.cpu().numpy(),
         translation=t.reshape(-1, 2).cpu().numpy(),
@@ -333,7 +334,7 @@ def compose_map_pose(
     xy = np.stack(
         [map_xy[:, 0] + c * rel_t[:, 0] - s * rel_t[:, 1], map_xy[:, 1] + s * rel_t[:, 0] + c * rel_t[:, 1]], -1
     )
-    yaw = np.pi - np.mod(np.pi - (map_yaw + rel_yaw), 2 * np.pi)
+    yaw = wrap_angle(map_yaw + rel_yaw)
     return xy, yaw
 
 
