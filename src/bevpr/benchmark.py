@@ -18,11 +18,12 @@ import logging
 import sys
 from pathlib import Path
 
-import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.cli import hydra_entry, run_cli
+from bevpr.errors import ConfigError
 from bevpr.evaluate import (
     _COMMAND,
     build_datamodule,
@@ -58,11 +59,11 @@ def benchmark_suites(cfg: DictConfig, data: DictConfig) -> list[dict]:
     towns = [int(s) for s in (cfg.get("towns") or [])]
     for seed in towns:
         if seed == int(data.seed):
-            raise ValueError(f"benchmark.towns: {seed} is the checkpoint's own town (data.seed={data.seed})")
+            raise ConfigError(f"benchmark.towns: {seed} is the checkpoint's own town (data.seed={data.seed})")
         suites.append({"name": f"town{seed}", "overrides": {"data.seed": seed}, "sessions": town_sessions})
     for rig in cfg.get("rigs") or []:
         if not towns:
-            raise ValueError("benchmark.rigs: give at least one held-out town (towns=[...]) to place the rig in")
+            raise ConfigError("benchmark.rigs: give at least one held-out town (towns=[...]) to place the rig in")
         over = {"data.seed": towns[0], "data.rig": rig}
         suites.append({"name": f"town{towns[0]}-{rig}", "overrides": over, "sessions": town_sessions})
     return suites
@@ -114,7 +115,7 @@ def run_benchmark(cfg: DictConfig) -> dict:
     return doc
 
 
-@hydra.main(version_base="1.3", config_path="../../conf", config_name="benchmark")
+@hydra_entry("bevpr-benchmark", "benchmark")
 def _hydra_main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)
     run_benchmark(cfg)
@@ -123,7 +124,7 @@ def _hydra_main(cfg: DictConfig) -> None:
 def main() -> None:
     _COMMAND["line"] = " ".join(["python -m bevpr.benchmark", *sys.argv[1:]])
     sys.argv = [sys.argv[0], *plain_overrides_to_forced(sys.argv[1:])]
-    _hydra_main()
+    run_cli("bevpr-benchmark", _hydra_main)
 
 
 if __name__ == "__main__":

@@ -84,15 +84,18 @@ def session_summary(ev: SessionEval, block_m: float = BLOCK_M, n_boot: int = 200
     return out
 
 
-def write_stage_files(out_dir: Path, stage: str, evals: Mapping[str, SessionEval], queries_csv: bool = True) -> dict:
+def write_stage_files(
+    out_dir: Path, stage: str, evals: Mapping[str, SessionEval], queries_csv: bool = True, extra: dict | None = None
+) -> dict:
     """Write ``<stage>_metrics.json``, ``<stage>_summary.json`` and (``queries_csv``) ``<stage>_queries.csv``;
-    returns the flat metrics."""
+    returns the flat metrics. ``extra`` (e.g. ``{"precision": "bf16-mixed"}``) goes into the summary's header."""
     out_dir = Path(out_dir)
     metrics = flat_metrics(stage, evals)
     atomic_write_text(out_dir / f"{stage}_metrics.json", json.dumps(_finite(metrics), indent=1))
     summary = {
         "main_session": next(iter(evals)),
         "note": INTERVAL_NOTE.format(block=BLOCK_M),
+        **(extra or {}),
         "sessions": {name: session_summary(ev) for name, ev in evals.items()},
     }
     atomic_write_text(out_dir / f"{stage}_summary.json", json.dumps(summary, indent=1))
@@ -113,7 +116,9 @@ def write_recall_results(trainer, out_dir: Path, stages=("test",)) -> dict[str, 
         for stage in stages:
             evals = cb.evaluations.get(stage)
             if evals and trainer.is_global_zero:
-                out[stage] = write_stage_files(out_dir, stage, evals)
+                model = getattr(trainer.lightning_module, "model", None)
+                extra = {"precision": getattr(model, "precision", "32-true")}  # the numerics the results came from
+                out[stage] = write_stage_files(out_dir, stage, evals, extra=extra)
     return out
 
 
