@@ -5,6 +5,7 @@ model with the yaw loss: tests/integration/test_end_to_end.py.)"""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -188,8 +189,10 @@ def test_multirun_one_folder_per_run_with_its_own_config(place_world, tmp_path):
     cfgs = [checkpoint(p / "checkpoints/last.ckpt")["hyper_parameters"]["cfg"] for p in runs]
     assert [c["seed"] for c in cfgs] == [1, 2] and [c["datamodule"]["seed"] for c in cfgs] == [1, 2]
     assert [c["paths"]["output_dir"] for c in cfgs] == [str(p) for p in runs]
-    for c in cfgs:  # nothing else differs
-        c.pop("seed"), c["datamodule"].pop("seed"), c.pop("paths")
-    assert cfgs[0] == cfgs[1]
+    for c in cfgs:
+        c.pop("seed"), c["datamodule"].pop("seed")
+    # nothing else differs but the run folder (output_dir, checkpoint dirpath, trainer.default_root_dir)
+    a, b = (json.dumps(c, sort_keys=True).replace(str(p), "RUN") for c, p in zip(cfgs, runs))
+    assert a == b and a.count("RUN") >= 3
     w1, w2 = (checkpoint(p / "checkpoints/last.ckpt")["state_dict"] for p in runs)
     assert any(not (w1[k] == w2[k]).all() for k in w1)

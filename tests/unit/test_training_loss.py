@@ -29,6 +29,7 @@ def module():
         "model.bev_channels=4",
         "model.num_rings=4",
         f"model.num_sectors={S}",
+        "aggregator.crop=4",
         f"loss.margin={MARGIN}",
         f"loss.yaw_weight={YAW_WEIGHT}",
         f"loss.positive_radius={POS_R}",
