@@ -165,6 +165,7 @@ class PlaceDataModule(L.LightningDataModule):
         self.train_set = self.val_set = self.test_set = None
         self.train_positives = None
         self._sampler_state: dict | None = None  # from a checkpoint, applied to the next train sampler
+        self._read_regions: dict[str, set[str]] = {}  # session -> regions its Session object holds
 
     # ------------------------------------------------------------------ setup
     def _needs(self, stage: str | None) -> tuple[list[str], list[str]]:
@@ -189,7 +190,9 @@ class PlaceDataModule(L.LightningDataModule):
                 if part in regions:
                     check_sessions(self.data, part, known)
         self.sessions = dict(self.sessions or {})
-        missing = [n for n in names if n not in self.sessions]
+        # a session read for one stage (fit: train + val frames of the synthetic world) lacks the regions of
+        # the next (test): read it again from the view of this stage's regions
+        missing = [n for n in names if n not in self.sessions or not set(regions) <= self._read_regions.get(n, set())]
         if missing:
             root = Path(self.root_override) if self.root_override else resolve_dataset_root(self.data, names, regions)
             if self.data.get("name") != "synthetic" or self.root_override:
@@ -199,6 +202,9 @@ class PlaceDataModule(L.LightningDataModule):
                         check_sessions(self.data, part, known)
             self.root = root
             self.sessions.update(read_dataset(root, missing))
+            lazy = self.data.get("name") == "synthetic" and not self.root_override  # else: every region on disk
+            for n in missing:
+                self._read_regions[n] = set(regions) if lazy else {"train", "val", "test", "buffer"}
         return self.sessions
 
     def _eval_split(self, part: str, region: str) -> Split:
