@@ -10,6 +10,7 @@ import sys
 
 import pytest
 
+from bevpr.data.inputs import build_datamodule
 from bevpr.training.module import PlaceRecognitionModule
 from tests.fixtures.config import REPO, TINY_WORLD, compose_train
 from tests.fixtures.training import evaluate_recall, tb_scalars
@@ -45,12 +46,10 @@ def test_two_processes_trained_with_gloo(ddp_run):
 
 def test_gathered_metrics_equal_a_single_process_evaluation(ddp_run):
     out, cfg, _ = ddp_run
-    from hydra.utils import instantiate
-
-    dm = instantiate(cfg.datamodule, input="images", load_scans=False)
+    last = PlaceRecognitionModule.load_from_checkpoint(out / "checkpoints/last.ckpt", weights_only=False)
+    dm = build_datamodule(cfg.datamodule, last.model.input_spec)
     dm.setup(None)
     radius = float(cfg.data.revisit_radius)
-    last = PlaceRecognitionModule.load_from_checkpoint(out / "checkpoints/last.ckpt", weights_only=False)
     val = evaluate_recall(last.model, dm.val_set, (1, 5), radius)
     assert val.evaluated == len(dm.val_set.split.query_idx)  # all queries gathered, none twice
     assert tb_scalars(out, "val/R@1")[-1][1] == pytest.approx(val[1], abs=1e-6)

@@ -14,6 +14,7 @@ import lightning as L
 import pytest
 from scipy.stats import binomtest
 
+from bevpr.data.inputs import build_datamodule
 from bevpr.train import run_training
 from bevpr.training.module import NonFiniteLossError, PlaceRecognitionModule
 from tests.fixtures.config import REPO, compose_train
@@ -43,9 +44,7 @@ def _cfg(data_root, out, *extra):
 
 
 def _datamodule(module, cfg):
-    from hydra.utils import instantiate
-
-    dm = instantiate(cfg.datamodule, input=module.model.encoder.input, load_scans=False)
+    dm = build_datamodule(cfg.datamodule, module.model.input_spec)
     dm.setup(None)
     return dm
 
