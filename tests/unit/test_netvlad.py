@@ -64,3 +64,15 @@ def test_aggregator_netvlad_builds_for_panorama_and_bev():
             head = instantiate(cfg.aggregator)
             assert isinstance(head, NetVLADHead) and head.in_channels == cfg.encoder.out_channels
             assert head.out_dim == 256
+
+
+def test_netvlad_under_bf16_autocast_computes_in_fp32():
+    torch.manual_seed(2)
+    head = NetVLADHead(in_channels=8, clusters=4)
+    x = torch.randn(2, 8, 4, 6)
+    ref = head(x)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got = head(x.bfloat16())
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got, head(x.bfloat16().float()), atol=1e-6, rtol=0)  # only the input's rounding
+    assert (got - ref).abs().max() < 0.05

@@ -166,9 +166,9 @@ def _test_split(overrides: list[str]):
     from omegaconf import OmegaConf
 
     from bevpr.data.inputs import InputSpec, build_datamodule
+    from bevpr.study.spec import CONF_DIR
 
-    conf = Path(__file__).resolve().parents[3] / "conf"
-    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("train", overrides=list(overrides))
     OmegaConf.set_struct(cfg, False)
     cfg.datamodule.data = cfg.data

@@ -10,6 +10,8 @@ and the descriptor stacks the assignment-weighted residual sums
 each L2-normalized ("intra-normalization"), then the whole (K * C) vector L2-normalized, optionally projected
 to ``out_dim`` (linear, then L2-normalized again). The sum runs over every cell, so on a polar BEV the
 descriptor is exactly invariant to a circular shift of the sectors (a yaw of the rig by whole sectors).
+Computed in fp32 with autocast off whatever the model's precision, like the other aggregators
+(:mod:`bevpr.models.precision`): descriptors leave the model in fp32.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from bevpr.models.precision import as_fp32, fp32
 
 
 class NetVLADHead(nn.Module):
@@ -53,13 +57,14 @@ class NetVLADHead(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != self.in_channels:
             raise ValueError(f"NetVLADHead expects (B, {self.in_channels}, H, W), got input of shape {tuple(x.shape)}")
-        x = F.normalize(x, dim=1)
-        a = torch.softmax(self.assign(x), dim=1).flatten(2)  # (B, K, N)
-        feats = x.flatten(2)  # (B, C, N)
-        # sum_n a_k(n) x_n - (sum_n a_k(n)) c_k, as one batched matmul (no loop over cells or clusters)
-        vlad = torch.bmm(a, feats.transpose(1, 2)) - a.sum(-1, keepdim=True) * self.centroids[None].to(a.dtype)
-        vlad = F.normalize(vlad, dim=2).flatten(1)
-        vlad = F.normalize(vlad, dim=1)
-        if self.proj is not None:
-            vlad = F.normalize(self.proj(vlad), dim=1)
-        return vlad
+        with fp32(x.device):
+            x = F.normalize(as_fp32(x), dim=1)
+            a = torch.softmax(self.assign(x), dim=1).flatten(2)  # (B, K, N)
+            feats = x.flatten(2)  # (B, C, N)
+            # sum_n a_k(n) x_n - (sum_n a_k(n)) c_k, as one batched matmul (no loop over cells or clusters)
+            vlad = torch.bmm(a, feats.transpose(1, 2)) - a.sum(-1, keepdim=True) * self.centroids[None]
+            vlad = F.normalize(vlad, dim=2).flatten(1)
+            vlad = F.normalize(vlad, dim=1)
+            if self.proj is not None:
+                vlad = F.normalize(self.proj(vlad), dim=1)
+            return vlad

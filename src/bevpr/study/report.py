@@ -49,7 +49,7 @@ def _precisions(items: list[RunItem]) -> list[str]:
         cfg = it.run_dir / "config.yaml"
         if it.kind == "train" and cfg.is_file():
             c = yaml.safe_load(cfg.read_text()) or {}
-            out.add(str((c.get("trainer") or {}).get("precision", "?")))
+            out.add(str(c.get("precision") or (c.get("trainer") or {}).get("precision", "?")))  # the resolved key
     return sorted(out)
 
 

@@ -35,7 +35,16 @@ from pathlib import Path
 
 import yaml
 
-STUDY_DIR = Path(__file__).resolve().parents[3] / "conf" / "study"
+
+def _conf_dir() -> Path:
+    """The checkout's ``conf/`` when bevpr runs from one, else the copy installed as the package ``bevpr.conf``."""
+    package = Path(__file__).resolve().parents[1]  # src/bevpr
+    checkout = package.parents[1] / "conf"
+    return checkout if (checkout / "train.yaml").is_file() else package / "conf"
+
+
+CONF_DIR = _conf_dir()
+STUDY_DIR = CONF_DIR / "study"
 ARM_KINDS = ("train", "scan_context")
 PLOTS = ("bars", "faults", "radius", "matrix")
 
