@@ -20,7 +20,7 @@ from bevpr.study.spec import STUDY_DIR, StudyError, expand_runs, list_studies, l
 M = 40  # queries, each in its own 10 m place block
 
 
-def _write_run(run_dir: Path, seed: int, hits: np.ndarray) -> None:
+def _write_run(run_dir: Path, seed: int, hits: np.ndarray, session: str = "query", x0: float = 0.0) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     with open(run_dir / "test_queries.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -29,10 +29,10 @@ def _write_run(run_dir: Path, seed: int, hits: np.ndarray) -> None:
             d = 0.5 if h else 30.0
             w.writerow(
                 [
-                    f"query/{i}",
-                    "query",
+                    f"{session}/{i}",
+                    session,
                     i,
-                    25.0 * i,
+                    x0 + 25.0 * i,
                     0.0,
                     0.0,
                     "db/1;db/2;db/3;db/4;db/5",
@@ -161,6 +161,30 @@ def test_budget_counts_a_shared_training_once(tmp_path):
     # tiny: a (0.1) + b (0.2); tiny2 shares a, adds its own b (0.5): 0.8 min in all
     assert "| tiny | 2 | 0 | 2 | 0 | 0.0 |" in text and "| tiny2 | 2 | 0 | 1 | 0 | 0.0 |" in text
     assert "about 0.0 h" in text and "| a | 0.1 | estimate | tiny, tiny2 |" in text
+
+
+def test_same_model_on_two_sessions_is_paired_by_frame_and_position(tmp_path):
+    """test:query vs fault_d*:rot2deg of one arm: the same frames of a base-derived session, paired by seed;
+    a session whose frames lie elsewhere is refused (not the same queries)."""
+    from bevpr.reporting.runs import QuerySetMismatch
+    from bevpr.study.analysis import compare_sides, run_index
+    from bevpr.study.spec import Side
+
+    p = tmp_path / "s.yaml"
+    p.write_text(
+        "seeds: [0]\narms:\n  a: {train: [encoder=vanilla]}\nfault_draws:\n  draws: [1]\n  sessions:\n"
+        "    rot2deg: {family: rotation, level: 2, faults: {rot_sigma_deg: 2.0}}\n"
+    )
+    study = load_study(p)
+    train, ev = expand_runs(study, tmp_path / "runs")
+    _write_run(train.run_dir, 0, np.arange(M) < 30)
+    _write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg")
+    index = run_index([train, ev])
+    r = compare_sides(study, index, Side("a", "test", "query"), Side("a", "fault_d*", "rot2deg"))
+    assert r["mcnemar"][0]["a_only"] == 20 and r["bootstrap"]["diff"] == pytest.approx(20 / M)
+    _write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg", x0=3.0)  # same ids, other places
+    with pytest.raises(QuerySetMismatch, match="lie elsewhere"):
+        compare_sides(study, index, Side("a", "test", "query"), Side("a", "fault_d*", "rot2deg"))
 
 
 def test_verdict_direction_and_threshold():

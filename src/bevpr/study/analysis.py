@@ -55,18 +55,26 @@ def run_index(items: list[RunItem]) -> dict[tuple[str, int | None, str], RunItem
 
 
 def side_hits(
-    study: Study, index: dict, arm: str, on: str, session: str, n: int = 1, ref_ids: np.ndarray | None = None
+    study: Study,
+    index: dict,
+    arm: str,
+    on: str,
+    session: str,
+    n: int = 1,
+    ref_ids: np.ndarray | None = None,
+    ref_xy: np.ndarray | None = None,
 ) -> SideHits | None:
     """The side's hits aligned to ``ref_ids`` (default: its first run's query order); None when none of
     its runs is done. Raises :class:`QuerySetMismatch` when a run's evaluated queries differ."""
     keys, rows, runs = [], [], []
-    ref, xy = ref_ids, None
+    ref, xy = ref_ids, ref_xy
     for ev in study.eval_names(on):
         for (a, seed, e), it in index.items():
             if a != arm or e != ev or run_status(it) != "done":
                 continue
             table = read_query_table(it.run_dir / "test_queries.csv")
             qid, h = table.hits(session, n)
+            qid = np.array([q.split("/", 1)[-1] for q in qid])  # frame ids: a base-derived session has the same frames
             s = table.sessions[session]
             ref = qid if ref is None else ref
             order = {q: i for i, q in enumerate(ref)}
@@ -78,9 +86,15 @@ def side_hits(
             idx = np.array([order[q] for q in qid], dtype=np.int64)
             row = np.zeros(len(ref), bool)
             row[idx] = h
+            qxy = np.zeros((len(ref), 2))
+            qxy[idx] = s["xy"][s["has_positive"]]
             if xy is None:
-                xy = np.zeros((len(ref), 2))
-                xy[idx] = s["xy"][s["has_positive"]]
+                xy = qxy
+            elif np.abs(qxy - xy).max() > 1e-3:
+                raise QuerySetMismatch(
+                    f"{it.run_dir}: session '{session}': the same frame ids lie elsewhere than in the other runs "
+                    "(not the same queries)"
+                )
             keys.append((seed, ev))
             rows.append(row)
             runs.append(it.run_dir)
@@ -131,7 +145,7 @@ def compare_sides(study: Study, index: dict, a: Side, b: Side, n: int = 1, n_boo
     ha = side_hits(study, index, a.arm, a.on, a.session, n)
     if ha is None:
         return None
-    hb = side_hits(study, index, b.arm, b.on, b.session, n, ref_ids=ha.ids)
+    hb = side_hits(study, index, b.arm, b.on, b.session, n, ref_ids=ha.ids, ref_xy=ha.xy)
     if hb is None:
         return None
     pairs = []
@@ -168,7 +182,10 @@ def comparisons(study: Study, index: dict, n: int = 1, n_boot: int = 10000, alph
     """Every comparison of the study with its Holm-adjusted p (over the finished comparisons) and verdict."""
     out = []
     for c in study.comparisons:
-        r = compare_sides(study, index, c.a, c.b, n, n_boot)
+        try:
+            r = compare_sides(study, index, c.a, c.b, n, n_boot)
+        except QuerySetMismatch as e:  # reported in the table, not a dead report
+            r = {"a": c.a.text, "b": c.b.text, "missing": True, "error": str(e)}
         out.append(r if r is not None else {"a": c.a.text, "b": c.b.text, "missing": True})
     done = [r for r in out if not r.get("missing")]
     if done:

@@ -107,7 +107,8 @@ def comparisons_markdown(comps: list[dict]) -> str:
     lines = [head, "|" + "---|" * 11]
     for c in comps:
         if c.get("missing"):
-            lines.append(f"| {c['a']} | {c['b']} | - | - | - | - | - | - | - | - | not run yet |")
+            why = f"not comparable: {c['error']}" if c.get("error") else "not run yet"
+            lines.append(f"| {c['a']} | {c['b']} | - | - | - | - | - | - | - | - | {why} |")
             continue
         bs = c["bootstrap"]
         mc = "; ".join(f"{m['a_only']}/{m['b_only']}, {m['p']:.2g}" for m in c["mcnemar"])
