@@ -38,8 +38,10 @@ def main(ckpt_path: str) -> None:
         off = ca.sampling_offsets(enc.query + enc.pos)
     d = (off - _direction_bias(H, A, P)).abs()
     mag = off.view(-1, H, A, P, 2).norm(dim=-1).mean((0, 1, 2))
-    print(f"step {ck.get('global_step')}: layer-0 offsets moved from init by {float(d.mean()):.3f} px (mean), "
-          f"{float(d.max()):.3f} px (max); |offset| per point {[round(float(m), 3) for m in mag]} (init 1, 2, ...)")
+    print(
+        f"step {ck.get('global_step')}: layer-0 offsets moved from init by {float(d.mean()):.3f} px (mean), "
+        f"{float(d.max()):.3f} px (max); |offset| per point {[round(float(m), 3) for m in mag]} (init 1, 2, ...)"
+    )
     b = rig_batch()
     C, V = enc.in_channels, b["images"].shape[1]
     torch.manual_seed(0)
