@@ -97,7 +97,7 @@ def _faults(plt, study: Study, index: dict):
                 hi.append(b)
             if xs:
                 ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=arm)
-        ax.set_xlabel(f"{fam} ({units.get(fam, '')})")
+        ax.set_xlabel(f"{fam} ({units[fam]})" if units.get(fam) else fam)
         ax.set_ylabel("R@1 (%)")
         ax.set_ylim(0, 100)
         ax.grid(alpha=0.3)
