@@ -1,0 +1,147 @@
+"""Regenerate the tables of docs/performance.md from the committed results files.
+
+Each table sits between ``<!-- perf: NAME -->`` and ``<!-- /perf -->``; NAME is one of
+``train_step`` (experiments/results/train_step_{before,after}.json), ``bench_bev``
+(experiments/results/bench_bev_precision.json), ``backbone_budget``
+(experiments/results/backbone_budget.summary.json), ``precision_agreement``
+(experiments/results/precision_agreement.json). A missing results file renders as a line saying so.
+
+    python experiments/performance_tables.py [docs/performance.md] [--check]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RES = ROOT / "experiments" / "results"
+BLOCK = re.compile(r"(<!-- perf: (?P<name>\w+) -->\n)(?P<body>.*?)(<!-- /perf -->)", re.S)
+STAGES = ("backbone", "encoder", "polar", "fusion", "aggregator", "mining", "yaw", "backward", "optimizer", "step")
+
+
+def _load(name: str) -> dict | None:
+    p = RES / name
+    return json.loads(p.read_text()) if p.is_file() else None
+
+
+def _ms(v) -> str:
+    return "" if v is None else f"{1e3 * v:.0f}"
+
+
+def train_step() -> str:
+    lines = []
+    for label in ("before", "after"):
+        doc = _load(f"train_step_{label}.json")
+        if doc is None:
+            lines.append(f"(no experiments/results/train_step_{label}.json)\n")
+            continue
+        m = doc["machine"]
+        lines.append(f"**{label}** ({doc.get('label', '')}; commit {doc['commit']}; {m['threads']} threads; load average "
+                     f"{m['load_average_start'][0]:.1f} -> {m['load_average_end'][0]:.1f}). CPU ms per stage "
+                     f"(process CPU time, median), then wall ms of the manual step and of a step inside Trainer.fit:\n")  # fmt: skip
+        lines.append("| model/precision | data | " + " | ".join(STAGES) + " | step wall | Lightning step wall |")
+        lines.append("|---" * (len(STAGES) + 4) + "|")
+        for key, r in doc["results"].items():
+            cells = [_ms(r["data_cpu_s"])] + [_ms(r["cpu_s"][s]) for s in STAGES]
+            cells += [_ms(r["wall_s"]["step"]), _ms(r.get("lightning_step_s"))]
+            lines.append(f"| {key} | " + " | ".join(cells) + " |")
+        for mname, rr in doc.get("ratios", {}).items():
+            lines.append(f"\n{label}, {mname}: " + ", ".join(f"{k} = {v:.2f}" for k, v in rr.items()))
+        lines.append("")
+    b, a = _load("train_step_before.json"), _load("train_step_after.json")
+    if a and b:
+        lines.append("after / before (CPU time of the manual step, same model and precision):\n")
+        for key in a["results"]:
+            if key in b["results"]:
+                ra, rb = a["results"][key]["cpu_s"]["step"], b["results"][key]["cpu_s"]["step"]
+                lines.append(f"- {key}: {ra / rb:.2f}")
+        base = b["results"].get("deformable/32-true")
+        new = a["results"].get("deformable/bf16-mixed")
+        if base and new:
+            lines.append(f"- default model, new bf16-mixed step / old fp32 step (CPU time): "
+                         f"{new['cpu_s']['step'] / base['cpu_s']['step']:.2f}")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def bench_bev() -> str:
+    doc = _load("bench_bev_precision.json")
+    if doc is None:
+        return "(no experiments/results/bench_bev_precision.json)\n"
+    m = doc["machine"]
+    out = [f"default precision on this machine: {m.get('default_precision')} ({m.get('why', '')}); {m['threads']} "
+           f"threads; load average {m['load_average_start'][0]:.1f} -> {m.get('load_average_end', [0])[0]:.1f}\n",
+           "| setting | encoder/precision | features ms | BEV ms | aggregation ms | total ms | places/s | BEV peak MB |",
+           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, s in doc["settings"].items():
+        for enc, r in s["results"].get("encoders", {}).items():
+            peak = r.get("bev_peak_bytes")
+            out.append(f"| {name} | {enc} | {_ms(r['image_features_s'])} | {_ms(r['bev_s'])} | "
+                       f"{1e3 * r['aggregation_s']:.1f} | {_ms(r['total_s'])} | {r.get('places_per_s', 0):.2f} | "
+                       f"{'' if peak is None else f'{peak / 2**20:.1f}'} |")  # fmt: skip
+    out.append("")
+    for name, s in doc["settings"].items():
+        rr = s["results"].get("ratios", {})
+        if rr:
+            out.append(f"- {name}: " + ", ".join(f"{k} = {v:.2f}" for k, v in rr.items()))
+    for name, t in doc.get("targets", {}).items():
+        out.append(f"- {name} targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in t.items()))
+    return "\n".join(out) + "\n"
+
+
+def backbone_budget() -> str:
+    doc = _load("backbone_budget.summary.json")
+    if doc is None:
+        return "(no experiments/results/backbone_budget.summary.json: the study has not run yet)\n"
+    a, b = doc["a"], doc["b"]
+    out = [f"| seed | {a} val R@1 | {b} val R@1 | only {a} | only {b} | McNemar p |", "|---|---|---|---|---|---|"]
+    for r in doc["per_seed_mcnemar"]:
+        out.append(f"| {r['seed']} | {r[f'{a}_R@1']} | {r[f'{b}_R@1']} | {r['a_only']} | {r['b_only']} | {r['p']:.3g} |")
+    for name, s in doc["sides"].items():
+        out.append(f"\n{name}: {s['runs']} run(s), pooled val R@1 {s['R@1_pooled']}")
+    return "\n".join(out) + "\n"
+
+
+def precision_agreement() -> str:
+    doc = _load("precision_agreement.json")
+    if doc is None:
+        return "(no experiments/results/precision_agreement.json)\n"
+    d = doc["descriptor_l2_difference"]
+    s, m = doc["same_top1_all"], doc["margin_gt_10x_tol"]
+    return (f"Checkpoint `{doc['checkpoint']}` (trained in {doc['trained_precision']}), {doc['places']} val places: "
+            f"||d_bf16 - d_fp32|| max {d['max']:.4f}, p99 {d['p99']:.4f}, median {d['median']:.4f} (tolerance = the max). "
+            f"Same top-1 over all {s['n']} queries: {s['k']}/{s['n']}; over the {m['n']} queries whose fp32 "
+            f"top-1/top-2 margin exceeds 10x the tolerance: {m['same_top1']}/{m['n']}. val R@1 fp32 "
+            f"{doc['val_R@1_fp32']['k']}/{doc['val_R@1_fp32']['n']}, bf16 {doc['val_R@1_bf16']['k']}/"
+            f"{doc['val_R@1_bf16']['n']} (commit {doc['commit']}).\n")  # fmt: skip
+
+
+RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": backbone_budget,
+          "precision_agreement": precision_agreement}  # fmt: skip
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("doc", nargs="?", type=Path, default=ROOT / "docs" / "performance.md")
+    p.add_argument("--check", action="store_true")
+    args = p.parse_args(argv)
+    text = args.doc.read_text()
+
+    def sub(mt):
+        name = mt.group("name")
+        if name not in RENDER:
+            raise SystemExit(f"{args.doc}: unknown perf table '{name}' (expected one of {sorted(RENDER)})")
+        return mt.group(1) + RENDER[name]() + mt.group(4)
+
+    new = BLOCK.sub(sub, text)
+    if args.check:
+        return int(new != text)
+    args.doc.write_text(new)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
