@@ -24,11 +24,13 @@ from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
 from bevpr.evaluate import (
+    _COMMAND,
     build_datamodule,
     evaluation_trainer,
     load_module,
     merge_into_checkpoint_config,
     plain_overrides_to_forced,
+    typed_command,
     user_added_keys,
 )
 
@@ -89,14 +91,21 @@ def run_benchmark(cfg: DictConfig) -> dict:
         trainer, callbacks = evaluation_trainer(cfg)
         trainer.test(module, datamodule=dm, verbose=False)
         evals = next(cb.evaluations["test"] for cb in callbacks if hasattr(cb, "evaluations"))
-        write_stage_files(out_dir / suite["name"], "test", evals)
+        suite_dir = out_dir / suite["name"]
+        write_stage_files(suite_dir, "test", evals)
+        # the suite's merged config and label: bevpr.reporting.table then groups the benchmarks of several
+        # seeds per suite (mean +- std), bevpr.compare pairs them by seed
+        atomic_write_text(suite_dir / "checkpoint_config.yaml", OmegaConf.to_yaml(merged, resolve=True))
         over = " ".join(f"{k}={v}" for k, v in suite["overrides"].items()) or "-"
+        atomic_write_text(
+            suite_dir / "run_label.txt", f"{suite['name']} ({over})\n" if suite["overrides"] else "world\n"
+        )
         rows += summary_rows(suite["name"], {s: session_summary(ev) for s, ev in evals.items()}, {"overrides": over})
     doc = results_doc(
         f"Benchmark of {cfg.ckpt_path}",
         rows,
         note="test region; held-out sessions, towns (data.seed) and rigs; no retraining",
-        command=" ".join(["python -m bevpr.benchmark", *sys.argv[1:]]),
+        command=typed_command("bevpr.benchmark"),
     )
     write_results(out_dir / "benchmark.json", doc)
     table = markdown_table(doc, columns=list(cfg.metrics))
@@ -112,6 +121,7 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 
 def main() -> None:
+    _COMMAND["line"] = " ".join(["python -m bevpr.benchmark", *sys.argv[1:]])
     sys.argv = [sys.argv[0], *plain_overrides_to_forced(sys.argv[1:])]
     _hydra_main()
 
