@@ -99,7 +99,9 @@ def backbone_budget() -> str:
     a, b = doc["a"], doc["b"]
     out = [f"| seed | {a} val R@1 | {b} val R@1 | only {a} | only {b} | McNemar p |", "|---|---|---|---|---|---|"]
     for r in doc["per_seed_mcnemar"]:
-        out.append(f"| {r['seed']} | {r[f'{a}_R@1']} | {r[f'{b}_R@1']} | {r['a_only']} | {r['b_only']} | {r['p']:.3g} |")
+        out.append(
+            f"| {r['seed']} | {r[f'{a}_R@1']} | {r[f'{b}_R@1']} | {r['a_only']} | {r['b_only']} | {r['p']:.3g} |"
+        )
     for name, s in doc["sides"].items():
         out.append(f"\n{name}: {s['runs']} run(s), pooled val R@1 {s['R@1_pooled']}")
     return "\n".join(out) + "\n"

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import torch
 
-from bevpr.geometry.polar import cartesian_to_polar
-
 
 def embed_outputs(model: torch.nn.Module, batch: dict, want_bev: bool = True) -> dict[str, torch.Tensor]:
     """Outputs of a :class:`~bevpr.models.place_model.PlaceModel` on a batch: ``descriptor`` (B, D);
@@ -18,8 +16,5 @@ def embed_outputs(model: torch.nn.Module, batch: dict, want_bev: bool = True) ->
     ``bev`` (B, C, X, Y), the visual Cartesian BEV (rows body +x, columns body +y)."""
     if not model.is_bev or not want_bev:
         return dict(model(batch))
-    bev = model.bev(batch)
-    polar = cartesian_to_polar(bev, model.num_rings, model.num_sectors)
-    if model.fusion is not None:
-        polar = model.fusion(polar, batch)
-    return {"descriptor": model.aggregator(polar), "polar_bev": polar, "bev": bev}
+    out = model.outputs(batch, keep_bev=True)  # the model's own forward (precision included)
+    return {"descriptor": out["descriptor"], "polar_bev": out["polar_bev"], "bev": out["bev"]}

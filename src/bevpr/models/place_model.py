@@ -76,24 +76,33 @@ class PlaceModel(nn.Module):
         return feats.unflatten(0, (B, V))
 
     def bev(self, batch: dict) -> torch.Tensor:
-        """Cartesian BEV (B, C, X, Y) of a batch (BEV encoders only)."""
-        return self.encoder(self.image_features(batch[keys.IMAGES]), batch)
+        """Cartesian BEV (B, C, X, Y) of a batch (BEV encoders only), fp32, computed at ``precision``."""
+        with autocast(self.precision, next(self.parameters()).device):
+            return as_fp32(self.encoder(self.image_features(batch[keys.IMAGES]), batch))
 
-    def polar(self, batch: dict) -> torch.Tensor:
-        """Visual polar BEV (B, C, R, S) before fusion; resampled in fp32 (exact polar coordinates)."""
-        bev = self.bev(batch)
+    def to_polar(self, bev: torch.Tensor) -> torch.Tensor:
+        """Cartesian (B, C, X, Y) -> polar BEV (B, C, R, S), resampled in fp32 (exact polar coordinates)."""
         with fp32(bev.device):
             return cartesian_to_polar(as_fp32(bev), self.num_rings, self.num_sectors)
 
+    def polar(self, batch: dict) -> torch.Tensor:
+        """Visual polar BEV (B, C, R, S) before fusion."""
+        return self.to_polar(self.bev(batch))
+
     def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+        return self.outputs(batch)
+
+    def outputs(self, batch: dict, keep_bev: bool = False) -> dict[str, torch.Tensor]:
+        """:meth:`forward`'s dict; with ``keep_bev`` (BEV models) also ``bev``, the visual Cartesian BEV
+        (B, C, X, Y) the polar BEV was resampled from (metric pose, export)."""
         with autocast(self.precision, next(self.parameters()).device):
-            out = self._forward(batch)
+            out = self._forward(batch, keep_bev)
         out["descriptor"] = as_fp32(out["descriptor"])  # what FAISS and the losses get
         if "branch_descriptors" in out:
             out["branch_descriptors"] = {k: as_fp32(v) for k, v in out["branch_descriptors"].items()}
         return out
 
-    def _forward(self, batch: dict) -> dict[str, torch.Tensor]:
+    def _forward(self, batch: dict, keep_bev: bool = False) -> dict[str, torch.Tensor]:
         out: dict = {}
         if not self.is_bev:
             fmap = self.encoder(self.backbone(batch[keys.PANORAMA]), batch)
@@ -103,7 +112,10 @@ class PlaceModel(nn.Module):
                 out["branch_descriptors"] = branches
             out["descriptor"] = desc
             return out
-        polar = self.polar(batch)
+        bev = self.bev(batch)
+        if keep_bev:
+            out["bev"] = bev
+        polar = self.to_polar(bev)
         if self.fusion is not None:
             polar = self.fusion(polar, batch)
             branch_fn = getattr(self.fusion, "branch_descriptors", None)
