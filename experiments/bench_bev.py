@@ -378,6 +378,8 @@ def main(argv=None) -> int:
         else:
             info, res = setting_train_batch(warmup, repeats, args.synthetic_channels)
         report["settings"][name] = {"config": info, "results": res}
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=2))  # after every setting: a partial run keeps its results
     targets = {}
     for name, s in report["settings"].items():
         r = s["results"]
