@@ -78,22 +78,49 @@ def recall_at_1(db, q, D_db, D_q, radius: float) -> dict:
     return {"k": k, "n": m, "R@1": round(k / m, 4), "wilson95": [round(ci.low, 4), round(ci.high, 4)]}
 
 
-def model_val(ckpt: str, data_cfg, session: str) -> dict:
-    """Val R@1 (2 m) of a checkpoint with ``session`` as the only val query session, on this world."""
+def model_val(ckpt: str, data_cfg, sessions: list[str]) -> dict:
+    """Val R@1 (2 m) per query session of a checkpoint on this world (one ``split=val`` evaluation)."""
     import tempfile
 
     from hydra import compose, initialize_config_dir
 
-    from bevpr.evaluate import run_evaluation
+    import bevpr.evaluate as ev
 
     conf = str(CONF.parents[1])
     with tempfile.TemporaryDirectory() as tmp, initialize_config_dir(conf, version_base="1.3"):
         cfg = compose("evaluate", overrides=[f"ckpt_path={ckpt}", "split=val", f"paths.output_dir={tmp}"])
-        data = OmegaConf.merge(data_cfg, {"val": {"database": "db", "queries": [session]}})
         OmegaConf.set_struct(cfg, False)
-        cfg.data = data
-        m = run_evaluation(cfg)
-    return {"R@1": round(m["val/R@1"], 4), "queries": int(m.get("val/queries_evaluated", -1))}
+        cfg.data = OmegaConf.merge(data_cfg, {"val": {"database": "db", "queries": list(sessions)}})
+        ev.user_added_keys = lambda: ["data"]  # this world's data config replaces the checkpoint's (new keys too)
+        m = ev.run_evaluation(cfg)
+    return {s: {"R@1": round(m[f"val/{s}/R@1"], 4), "n": int(m[f"val/{s}/queries_evaluated"])} for s in sessions}
+
+
+def markdown(result: dict) -> str:
+    """The results as a Markdown table (k/n, percent, Wilson 95% interval per descriptor)."""
+
+    def cell(r):
+        return f"{r['k']}/{r['n']} = {100 * r['R@1']:.1f}% [{100 * r['wilson95'][0]:.1f}, {100 * r['wilson95'][1]:.1f}]"
+
+    lines = [
+        f"Val region, R@1 at 2 m against `db` (`{result['command']}`, commit {result['commit']}, world "
+        f"`{result['world_key']}`, seed {result['seed']}; k/n and 95% Wilson interval):",
+        "",
+        "| session | naive images (thumbnails) | naive LiDAR (polar height FFT) |",
+        "|---|---|---|",
+    ]
+    for n, r in result["sessions"].items():
+        lines.append(f"| `{n}` | {cell(r['naive_images'])} | {cell(r['naive_lidar'])} |")
+    return "\n".join(lines)
+
+
+def write_docs(path: Path, result: dict) -> None:
+    text = path.read_text()
+    a, b = "<!-- heldout_val -->", "<!-- /heldout_val -->"
+    if a not in text or b not in text:
+        raise ValueError(f"{path}: no {a} ... {b} block to rewrite")
+    head, rest = text.split(a, 1)
+    path.write_text(head + a + "\n" + markdown(result) + "\n" + b + rest.split(b, 1)[1])
 
 
 def main() -> None:
@@ -103,8 +130,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--ckpt", default=None, help="also evaluate this checkpoint on val, per session")
     ap.add_argument("--sessions", nargs="*", default=None, help="query sessions (default: all but db)")
+    ap.add_argument("--docs", type=Path, default=None, help="rewrite the table between <!-- heldout_val --> markers")
+    ap.add_argument("--from-results", action="store_true", help="only rewrite --docs from --out (no rendering)")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "heldout_val.json")
     args = ap.parse_args()
+    if args.from_results:
+        write_docs(args.docs, json.loads(args.out.read_text()))
+        return
     d = OmegaConf.load(CONF)
     d.root = args.root or os.path.join(os.environ.get("BEVPR_DATA_ROOT", "data_cache"), "synthetic")
     queries = args.sessions or [n for n in d.world.sessions if n != "db"]
@@ -125,10 +157,9 @@ def main() -> None:
             f"{n:10s} naive images R@1 {a['k']}/{a['n']} = {100 * a['R@1']:5.1f}%   lidar {b['k']}/{b['n']} = {100 * b['R@1']:5.1f}%"
         )
     if args.ckpt:
-        for n in queries:
-            m = model_val(args.ckpt, d, n)
+        for n, m in model_val(args.ckpt, d, queries).items():
             rows[n]["model"] = {"ckpt": args.ckpt, **m}
-            print(f"{n:10s} model R@1 {m['R@1']:.3f} over {m['queries']} queries")
+            print(f"{n:10s} model R@1 {100 * m['R@1']:.1f}% over {m['n']} queries")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {
         "what": "R@1 at 2 m per query session, VAL region, db as database: naive image thumbnails, naive LiDAR polar-height FFT",
@@ -142,6 +173,8 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"written {args.out}")
+    if args.docs:
+        write_docs(args.docs, result)
 
 
 if __name__ == "__main__":

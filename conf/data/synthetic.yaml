@@ -80,12 +80,12 @@ world:
       base: query
       appearance: {fog_distance: 14.0, sky_top: [0.72, 0.73, 0.74], sky_horizon: [0.78, 0.78, 0.78], cloud: 0.0,
                    sun: 0.25, noise_sigma: 0.03}
-      lidar: {max_range: 30.0, dropout: 0.4}
+      lidar: {max_range: 20.0, dropout: 0.5}
     change:               # heavy structural change: every parked car / small object resampled, more cars,
-      base: query         # a third of the buildings demolished or in scaffolding, autumn foliage
+      base: query         # 70% of the buildings demolished or in scaffolding, autumn foliage
       structure_change: 1.0
       parked_occupancy: 0.9
-      construction: 0.35
+      construction: 0.7
       season: autumn
     reversed:             # the whole route driven the other way
       base: query

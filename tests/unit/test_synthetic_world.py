@@ -105,7 +105,7 @@ def test_footprint_check_catches_a_short_buffer():
     db = plan_trajectory(town, w["sessions"]["db"], w, np.random.default_rng(0))
     fp = _footprints(town, [town], [db], sensor_reach(w))
     assert fp["train"] & fp["val"] and fp["val"] & fp["test"]
-    with pytest.raises(ValueError, match="data.world.buffer_length"):
+    with pytest.raises(ValueError, match=r"data.world.buffer_length=60.0 m is shorter than 188.0 m"):
         resolve_world_params(dict(data_cfg(size="tiny")["world"], buffer_length=60.0))
 
 
