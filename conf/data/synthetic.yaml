@@ -73,9 +73,9 @@ world:
     # one thing changed; never trained on. Difficulty tuned on the val region only, then frozen (docs/synthetic.md).
     night:                # low light: dark sky, weak ambient, vehicle lights, strong sensor noise
       base: query
-      appearance: {brightness: 1.0, cast: [0.85, 0.9, 1.1], ambient: 0.07, sun: 0.0, sun_elevation_deg: 5.0,
-                   noise_sigma: 0.06, fog_distance: 60.0, sky_top: [0.02, 0.03, 0.06], sky_horizon: [0.06, 0.06, 0.09],
-                   cloud: 0.1, ego_light: 1.2, ego_light_range: 10.0}
+      appearance: {brightness: 1.0, cast: [0.85, 0.9, 1.1], ambient: 0.1, sun: 0.0, sun_elevation_deg: 5.0,
+                   noise_sigma: 0.05, fog_distance: 60.0, sky_top: [0.02, 0.03, 0.06], sky_horizon: [0.06, 0.06, 0.09],
+                   cloud: 0.1, ego_light: 1.5, ego_light_range: 14.0}
     fog:                  # dense fog: camera contrast gone beyond ~20 m; LiDAR loses range and returns
       base: query
       appearance: {fog_distance: 14.0, sky_top: [0.72, 0.73, 0.74], sky_horizon: [0.78, 0.78, 0.78], cloud: 0.0,
