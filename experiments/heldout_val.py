@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -163,7 +164,7 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {
         "what": "R@1 at 2 m per query session, VAL region, db as database: naive image thumbnails, naive LiDAR polar-height FFT",
-        "command": "python experiments/heldout_val.py",
+        "command": " ".join(["python experiments/heldout_val.py", *sys.argv[1:]]),
         "commit": commit,
         "world_key": json.loads((root / "dataset.json").read_text())["key"],
         "seed": int(d.seed),
