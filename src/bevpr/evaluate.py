@@ -16,19 +16,26 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import hydra
 import lightning as L
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.cli import hydra_entry, run_cli
 from bevpr.data.inputs import build_datamodule as datamodule_for_model
+from bevpr.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
 CKPT_CONFIG_GROUPS = ("data", "datamodule")  # command-line keys merged into the checkpoint's config
 _PLAIN = re.compile(rf"^({'|'.join(CKPT_CONFIG_GROUPS)})\.[^=]+=")
+_COMMAND = {"line": None}  # the command as the user typed it (before the override rewrite), for results files
+
+
+def typed_command(module: str) -> str:
+    """``python -m <module> <arguments as typed>`` (recorded in results files)."""
+    return _COMMAND["line"] or " ".join([f"python -m {module}", *sys.argv[1:]])
 
 
 def load_module(ckpt_path: str | Path) -> tuple[L.LightningModule, dict]:
@@ -83,7 +90,7 @@ def merge_into_checkpoint_config(train_cfg: DictConfig, cfg: DictConfig, forced:
                 continue
             if not isinstance(node, DictConfig) or leaf not in node:
                 known = sorted(node.keys()) if isinstance(node, DictConfig) else []
-                raise KeyError(
+                raise ConfigError(
                     f"{key}: not a key of the checkpoint's config (known under {parent}: {known}); "
                     f"add it with +{key}=<value> if that is meant"
                 )
@@ -115,7 +122,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     from bevpr.reporting.run_files import atomic_write_text, write_recall_results
 
     if cfg.split not in ("test", "val"):
-        raise ValueError(f"split must be 'test' or 'val', got '{cfg.split}'")
+        raise ConfigError(f"split must be 'test' or 'val', got '{cfg.split}'")
     module, train_cfg = load_module(cfg.ckpt_path)
     merged = merge_into_checkpoint_config(OmegaConf.create(train_cfg), cfg, user_added_keys())
     datamodule = build_datamodule(module, merged)
@@ -136,12 +143,12 @@ def run_evaluation(cfg: DictConfig) -> dict:
         from bevpr.reporting.results import markdown_table, results_doc, summary_rows
 
         rows = summary_rows(Path(str(cfg.ckpt_path)).name, json.loads(summary.read_text())["sessions"])
-        print(markdown_table(results_doc(f"{cfg.split} recall", rows, command=" ".join(sys.argv))))
+        print(markdown_table(results_doc(f"{cfg.split} recall", rows, command=typed_command("bevpr.evaluate"))))
     log.info("%s metrics written to %s", cfg.split, out_dir)
     return metrics
 
 
-@hydra.main(version_base="1.3", config_path="../../conf", config_name="evaluate")
+@hydra_entry("bevpr-evaluate", "evaluate")
 def _hydra_main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)
     run_evaluation(cfg)
@@ -149,8 +156,9 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """Console entry: ``data.*`` / ``datamodule.*`` overrides are accepted as typed (see the module doc)."""
+    _COMMAND["line"] = " ".join(["python -m bevpr.evaluate", *sys.argv[1:]])
     sys.argv = [sys.argv[0], *plain_overrides_to_forced(sys.argv[1:])]
-    _hydra_main()
+    run_cli("bevpr-evaluate", _hydra_main)
 
 
 if __name__ == "__main__":

@@ -46,7 +46,8 @@ class RetrievalResult:
     their planar distances, ``top_k_desc_dist`` (M, k) descriptor L2 distances, ``top1_correct``
     (bool), ``first_correct_rank`` (1-based rank of the first correct place within the search depth,
     0 when none), ``yaw_err_deg`` (NaN where not estimated). ``counts[key] = (k, n)`` for every
-    recall key: k queries localized among n evaluated.
+    recall key: k queries localized among n evaluated. ``branch_hits[key]`` (M,) bool for the
+    ``branch_<name>/R@1|5`` keys (fusion branches' own retrievals).
     """
 
     metrics: dict[str, float]
@@ -55,12 +56,15 @@ class RetrievalResult:
     revisit_radius: float
     search_depth: int
     radii: list[float] = field(default_factory=list)
+    branch_hits: dict[str, np.ndarray] = field(default_factory=dict)
 
     def hits(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """(M,) bool ``correct`` and (M,) bool ``evaluated`` masks of a recall key (``R@5``,
         ``R@1_at_10m``, ``R@1%``); the recall is ``correct[evaluated].mean()``."""
-        n, radius = _parse_key(key, self.metrics)
         q = self.queries
+        if key in self.branch_hits:
+            return self.branch_hits[key].copy(), q["has_positive"].copy()
+        n, radius = _parse_key(key, self.metrics)
         if radius is None or radius == self.revisit_radius:
             rank = q["first_correct_rank"]
             return (rank > 0) & (rank <= n), q["has_positive"].copy()
@@ -138,7 +142,8 @@ def evaluate_retrieval(
         n_values: N of Recall@N at the revisit radius; clipped to N <= |db|.
         radii: metres; R@1 / R@5 and the evaluated query count at each.
         revisit_radius: metres; the main radius (``has_positive``, ``R@N``).
-        top_k: retrieved places kept per query in the table (the search goes deeper when a metric needs it).
+        top_k: retrieved places kept per query in the table (at least 5; the search goes deeper when a metric
+            needs it).
         db_yaw, q_yaw: (N,), (M,) radians, with ``db_polar`` / ``q_polar`` (N, ...) / (M, ...) polar BEVs:
             yaw error of each query's top-1 pair by phase correlation.
         db_branches, q_branches: name -> (N, Db) / (M, Db) descriptors of one branch each (R@1/5 per branch).
@@ -197,12 +202,15 @@ def evaluate_retrieval(
             within = geo <= float(r)
             put(f"R@1_at_{rk}m", within[:, 0], ev)
             put(f"R@5_at_{rk}m", within[:, : min(5, depth)].any(axis=1), ev)
+    branch_hits: dict[str, np.ndarray] = {}
     for name, bdb in (db_branches or {}).items():
         bq = np.asarray((q_branches or {})[name], dtype=np.float32)
         bindex = FlatL2Index(bdb.shape[1])
         bindex.add(np.asarray(bdb, dtype=np.float32))
         _, bnn = bindex.search(bq, min(5, len(db_desc)))
         bcorrect = np.linalg.norm(db_xy[bnn] - q_xy[:, None, :], axis=-1) <= revisit
+        branch_hits[f"branch_{name}/R@1"] = bcorrect[:, 0]
+        branch_hits[f"branch_{name}/R@5"] = bcorrect.any(axis=1)
         put(f"branch_{name}/R@1", bcorrect[:, 0], has_pos)
         put(f"branch_{name}/R@5", bcorrect.any(axis=1), has_pos)
     yaw_err = np.full(len(q_xy), np.nan)
@@ -211,7 +219,7 @@ def evaluate_retrieval(
         est = estimate_pair_yaws(_as_torch(q_polar), _as_torch(db_polar)[top1])
         yaw_err = yaw_errors_deg(est, np.asarray(q_yaw), np.asarray(db_yaw)[nn[:, 0]])
         metrics.update(yaw_error_summary(yaw_err[correct[:, 0]], yaw_err[has_pos]))
-    k = min(int(top_k), depth)
+    k = min(max(int(top_k), 5), depth)  # the R@5-at-radius recalls are recomputed from the table
     queries = {
         "has_positive": has_pos,
         "nearest_positive_m": nearest,
@@ -222,4 +230,4 @@ def evaluate_retrieval(
         "first_correct_rank": first,
         "yaw_err_deg": yaw_err,
     }
-    return RetrievalResult(metrics, counts, queries, revisit, depth, [float(r) for r in radii])
+    return RetrievalResult(metrics, counts, queries, revisit, depth, [float(r) for r in radii], branch_hits)
