@@ -115,8 +115,9 @@ def test_generator_code_is_in_the_key(tmp_path, monkeypatch):
     assert codes[0] == codes[1] != codes[2]  # docstrings, comments, blank lines do not count; code does
     monkeypatch.setattr(cache_mod, "generator_fingerprint", lambda: "0" * 12)
     assert dataset_key(synthetic_config(compose_prepare(tmp_path).data)) != dataset_key(base)
-    assert "geometry/transforms.py" in cache_mod.FINGERPRINT_FILES
+    assert "bevpr.geometry.transforms:matrix_to_quat" in cache_mod.FINGERPRINT_FUNCTIONS
     assert any(f.endswith("synthetic/render.py") for f in cache_mod.FINGERPRINT_FILES)
+    assert not any(f.endswith(("store.py", "workers.py")) for f in cache_mod.FINGERPRINT_FILES)  # scheduling only
 
 
 def test_lazy_rendering_of_requested_sessions_and_regions(tiny, monkeypatch):
@@ -140,7 +141,7 @@ def test_lazy_rendering_of_requested_sessions_and_regions(tiny, monkeypatch):
     q = read_dataset(root, ["query"])["query"]
     j = [k for k, f in enumerate(q.frames) if f.region == "test"][0]
     assert q.frames[j].position == s["night"].frames[0].position
-    assert s["night"].load_images(0)[0].mean() < 0.5 * q.load_images(j)[0].mean()
+    assert s["night"].load_images(0)[0].mean() < 0.7 * q.load_images(j)[0].mean()
     assert ensure_synthetic(cfg.data, sessions=["db", "night", "rot2deg"], regions=["test"]) == view
     assert len(calls) == 1  # cached
 

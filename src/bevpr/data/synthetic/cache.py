@@ -12,8 +12,9 @@ rendered per region, lazily, under a key of its own::
 
 * world key: hash of ``data.world`` without its sessions (size preset applied), ``data.rig``,
   ``data.image_size``, ``data.seed``, :data:`GENERATOR_VERSION` and a fingerprint of the generator's
-  source code (:func:`generator_fingerprint`), so any change to the code that renders the data is a
-  new key, while formatting, comments and docstrings are not;
+  code (:func:`generator_fingerprint`: its modules and the shared functions it renders and writes
+  with), so a change to the code that renders the data is a new key, while formatting, comments and
+  docstrings are not;
 * session key: hash of the world key, the session's name and its full spec (defaults and ``base``
   applied): adding a session or changing one leaves every other session's key, and its renders, alone.
 """
@@ -22,7 +23,10 @@ from __future__ import annotations
 
 import ast
 import hashlib
+import importlib
+import inspect
 import json
+import textwrap
 from collections.abc import Mapping, Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -40,7 +44,9 @@ DEFAULT_LIDAR = {
     "range_noise": 0.02,
     "height": 1.9,
 }
-# Source files whose code decides the rendered data (relative to the bevpr package).
+# The generator's own modules (relative to the bevpr package), all of whose code decides the rendered
+# data, and the functions of shared modules it renders and writes with (module:qualified name): a
+# refactor elsewhere in those shared modules does not invalidate the cache, a change to these does.
 _PKG = Path(__file__).resolve().parents[2]
 FINGERPRINT_FILES = tuple(
     sorted(
@@ -48,7 +54,21 @@ FINGERPRINT_FILES = tuple(
         for p in (_PKG / "data" / "synthetic").glob("*.py")
         if p.name not in ("__init__.py", "preview.py", "cache.py", "store.py", "workers.py")
     )
-) + ("geometry/transforms.py", "data/format.py")
+)
+FINGERPRINT_FUNCTIONS = (
+    "bevpr.geometry.transforms:make_se3",
+    "bevpr.geometry.transforms:rot_x",
+    "bevpr.geometry.transforms:rot_y",
+    "bevpr.geometry.transforms:rot_z",
+    "bevpr.geometry.transforms:matrix_to_quat",
+    "bevpr.geometry.transforms:transform_points",
+    "bevpr.data.format:encode_image",
+    "bevpr.data.format:write_scan",
+    "bevpr.data.format:frames_to_csv",
+    "bevpr.data.format:SessionWriter",
+    "bevpr.data.format:RigCalibration",
+    "bevpr.data.format:CameraCalibration",
+)
 
 
 def plain(x):
@@ -67,9 +87,11 @@ def plain(x):
     return x
 
 
-def _code_of(path: Path) -> str:
-    """The module's AST without docstrings: what the code does, not how it is formatted or commented."""
-    tree = ast.parse(path.read_text())
+def _code_of(path_or_source: Path | str) -> str:
+    """The AST without docstrings of a module file (or of source text): what the code does, not how
+    it is formatted or commented."""
+    text = path_or_source.read_text() if isinstance(path_or_source, Path) else path_or_source
+    tree = ast.parse(textwrap.dedent(text))
     for node in ast.walk(tree):
         body = getattr(node, "body", None)
         if isinstance(body, list) and body and isinstance(body[0], ast.Expr):
@@ -80,11 +102,18 @@ def _code_of(path: Path) -> str:
 
 @lru_cache(maxsize=1)
 def generator_fingerprint() -> str:
-    """Hash (12 hex digits) of the code of :data:`FINGERPRINT_FILES`."""
+    """Hash (12 hex digits) of the code of :data:`FINGERPRINT_FILES` and :data:`FINGERPRINT_FUNCTIONS`."""
     h = hashlib.sha1()
     for rel in FINGERPRINT_FILES:
         h.update(rel.encode())
         h.update(_code_of(_PKG / rel).encode())
+    for name in FINGERPRINT_FUNCTIONS:
+        module, qual = name.split(":")
+        obj = importlib.import_module(module)
+        for part in qual.split("."):
+            obj = getattr(obj, part)
+        h.update(name.encode())
+        h.update(_code_of(inspect.getsource(obj)).encode())
     return h.hexdigest()[:12]
 
 
