@@ -189,5 +189,6 @@ def budget_lines(items: Sequence[RunItem], jobs: int = 1) -> tuple[list[str], fl
         m, real = estimate_minutes(it, measured)
         if st != "done":
             left += m
-        lines.append(f"{st:8s} {m:6.1f} min ({'measured' if real else 'estimate'})  {it.label}  -> {it.run_dir}")
+        src = "measured here" if real else it.cost
+        lines.append(f"{st:8s} {m:6.1f} min ({src})  {it.label}  -> {it.run_dir}")
     return lines, left / max(1, jobs)

@@ -271,6 +271,7 @@ class RunItem:
     overrides: tuple[str, ...]
     minutes: float
     parent: RunItem | None = None  # the training an evaluation evaluates
+    cost: str = "estimate"  # where ``minutes`` comes from (the arm's ``cost``)
 
     @property
     def label(self) -> str:
@@ -299,15 +300,15 @@ def expand_runs(study: Study, root: Path, extra: tuple[str, ...] = ()) -> list[R
                     root / f"{arm.name}-{_digest([arm.kind, ov])}",
                     ov,
                     arm.minutes,
+                    cost=arm.cost,
                 )
             )
             continue
         train_ov = (*study.common, *arm.overrides, *extra)
         folder = root / f"{arm.name}-{_digest(['train', train_ov])}"
         for seed in study.seeds:
-            t = RunItem(
-                "train", arm.name, seed, "test", folder / f"seed{seed}", (*train_ov, f"seed={seed}"), arm.minutes
-            )
+            ov = (*train_ov, f"seed={seed}")
+            t = RunItem("train", arm.name, seed, "test", folder / f"seed{seed}", ov, arm.minutes, cost=arm.cost)
             items.append(t)
             for ev in study.evaluations.values():
                 d = t.run_dir / "eval" / f"{ev.name}-{_digest(list(ev.overrides))}"
