@@ -160,6 +160,7 @@ class PlaceDataModule(L.LightningDataModule):
         self.negative_radius = float(self.data.get("negative_radius", 3.0))
         self.revisit_radius = float(self.data.get("revisit_radius", 2.0))
         self.sessions = None
+        self._regions_read: dict[str, set[str]] = {}  # session -> regions read (the synthetic world renders lazily)
         self.train_set = self.val_set = self.test_set = None
         self.train_positives = None
         self._sampler_state: dict | None = None  # from a checkpoint, applied to the next train sampler
@@ -187,8 +188,12 @@ class PlaceDataModule(L.LightningDataModule):
                 if part in regions:
                     check_sessions(self.data, part, known)
         self.sessions = dict(self.sessions or {})
-        missing = [n for n in names if n not in self.sessions]
+        lazy = self.root_override is None and self.data.get("name") == "synthetic"  # renders only what is asked
+        read = self._regions_read
+        missing = [n for n in names if n not in self.sessions or (lazy and not set(regions) <= read.get(n, set()))]
         if missing:
+            # a session read for fit (train, val regions) is read again with the test region when test needs it
+            regions = sorted(set(regions).union(*(read.get(n, set()) for n in missing)))
             root = Path(self.root_override) if self.root_override else resolve_dataset_root(self.data, names, regions)
             if self.data.get("name") != "synthetic" or self.root_override:
                 known = known_sessions(self.data, root)
@@ -197,6 +202,8 @@ class PlaceDataModule(L.LightningDataModule):
                         check_sessions(self.data, part, known)
             self.root = root
             self.sessions.update(read_dataset(root, missing))
+            for n in missing:
+                read[n] = read.get(n, set()) | set(regions)
         return self.sessions
 
     def _eval_split(self, part: str, region: str) -> Split:
