@@ -215,7 +215,10 @@ class MapIndex:
         if fit and not index.is_trained:
             rows = np.sort(np.random.default_rng(0).choice(n, min(n, spec.train_size), replace=False))
             quiet_small_training(index, len(rows))
-            index.train(np.ascontiguousarray(vecs[rows]))
+            sample = np.ascontiguousarray(vecs[rows])
+            drop_resident_pages(vecs)  # the scattered sample touched most pages of the file
+            index.train(sample)
+            del sample
         for s in range(0, n, spec.chunk_size):
             index.add(np.ascontiguousarray(vecs[s : s + spec.chunk_size]))
             drop_resident_pages(vecs)
