@@ -4,8 +4,9 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
+STEP_ARGS ?=
 
-.PHONY: install test test-all train bench lint format tensorboard clean
+.PHONY: install test test-wheel test-all train bench lint format tensorboard clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -18,14 +19,20 @@ install: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow" $(ARGS)
 
+# the built wheel, installed (not editable) into a fresh venv, runs `bevpr-train debug=fast` outside the checkout
+test-wheel: $(STAMP)
+	.ci/test-wheel $(BIN)/python
+
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q $(ARGS)
 
 train: $(STAMP)
 	$(BIN)/python -m bevpr.train $(ARGS)
 
-bench: $(STAMP)
-	$(BIN)/python experiments/bench_bev.py $(ARGS)
+bench: $(STAMP)   # per-stage fp32 vs bf16 (synthetic, NCLT), map-building places/s, training step per encoder
+	$(BIN)/python experiments/bench_bev.py --out experiments/results/bench_bev_precision.json $(ARGS)
+	$(BIN)/python experiments/bench_train_step.py --models deformable vanilla deformable+lidar vanilla+lidar \
+		--out experiments/results/train_step.json $(STEP_ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests experiments
