@@ -409,15 +409,13 @@ def test_bad_query_input_and_maps_are_refused_by_name(loc, tmp_path):
         descriptors=m.descriptors[:0], positions=m.positions[:0], yaws=m.yaws[:0], frame_ids=m.frame_ids[:0],
         frames=m.frames[:0], session="db", region="test", dataset_root=m.dataset_root, fingerprint=m.fingerprint,
     )  # fmt: skip
-    empty.save(tmp_path / "empty")
-    with pytest.raises(LocalizeError, match=r"empty.map\.npz: the map is empty \(0 frames\)"):
-        loc.load_map(tmp_path / "empty")
+    with pytest.raises(LocalizeError, match=r"empty: the map is empty \(0 frames\)"):
+        empty.save(tmp_path / "empty")  # refused before anything is written
+    assert not (tmp_path / "empty" / "map.json").exists()
     bad = LocalizationMap(**{**{k: getattr(m, k) for k in ("positions", "yaws", "frame_ids", "frames", "session",
                              "region", "dataset_root", "fingerprint")}, "descriptors": m.descriptors.copy()})  # fmt: skip
     bad.descriptors[3, 0] = np.nan
-    bad.save(tmp_path / "nan")
-    with pytest.raises(
-        LocalizeError, match=r"nan.map\.npz: 'descriptors' has non-finite values in 1 rows \(first \[3\]\)"
-    ):
-        LocalizationMap.load(tmp_path / "nan")
+    with pytest.raises(LocalizeError, match=r"nan: 'descriptors' has non-finite values in 1 rows \(first \[3\]\)"):
+        bad.save(tmp_path / "nan")
+    assert not (tmp_path / "nan" / "map.json").exists()
     assert loc.map is m  # nothing replaced by a refused map

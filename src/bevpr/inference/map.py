@@ -113,6 +113,7 @@ class LocalizationMap:
     def save(self, path: str | Path, progress: bool = False) -> Path:
         """Write the map folder (:func:`~bevpr.inference.map_store.write_map`; ``map.json`` last, the previous
         map kept until then)."""
+        self.validate(f"map {path}")  # refused before anything is written
         n, step = len(self), 65536
         batches = (
             MapBatch(
