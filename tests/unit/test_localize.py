@@ -267,7 +267,9 @@ def test_errors_and_summary_by_hand():
     assert s["median_heading_error_deg"] == pytest.approx(12.5)
 
 
-def test_cli_config_writes_csv_and_reuses_the_map(ckpt, world, tmp_path, capsys):
+def test_cli_config_writes_outputs_and_reuses_the_map(ckpt, world, tmp_path, capsys):
+    import json
+
     over = [
         f"checkpoint={ckpt}",
         f"map.root={world}",
@@ -278,19 +280,41 @@ def test_cli_config_writes_csv_and_reuses_the_map(ckpt, world, tmp_path, capsys)
         f"map.path={tmp_path / 'map'}",
         f"output_dir={tmp_path / 'out'}",
         "top_k=3",
+        "confidence.calibrate_region=val",
     ]
     with initialize_config_dir(CONF, version_base="1.3"):
         cfg = compose("localize", overrides=over)
-    s1 = run_localization(cfg)
+        cfg_hmm = compose("localize", overrides=[*over, "sequence=hmm", f"output_dir={tmp_path / 'hmm'}"])
+    try:
+        s1 = run_localization(cfg)
+    except LocalizeError as e:  # a random-weight model on a tiny world may localize every val query or none
+        assert "both successes and failures" in str(e)
+        with initialize_config_dir(CONF, version_base="1.3"):
+            cfg = compose("localize", overrides=over[:-1])
+            cfg_hmm = compose("localize", overrides=[*over[:-1], "sequence=hmm", f"output_dir={tmp_path / 'hmm'}"])
+        s1 = run_localization(cfg)
     out = capsys.readouterr().out
     assert "median position error" in out and "within 2m" in out
     rows = (tmp_path / "out" / "localize.csv").read_text().splitlines()
     assert rows[0].startswith("query_id,session,frame_id,timestamp_us,gt_x,gt_y,gt_yaw_deg,top_k_db_frame_ids")
+    assert "confidence" in rows[0] and "pose_ms" in rows[0]
     assert len(rows) == 1 + s1["queries"] and s1["queries"] >= 6
     assert not s1["map_reused"] and (tmp_path / "map" / "map.json").is_file()
+    js = json.loads((tmp_path / "out" / "localize.json").read_text())
+    q0 = js["queries"][0]
+    assert len(js["queries"]) == s1["queries"] and len(q0["top_k"]) == 3 and "peak" in q0["top_k"][0]
+    assert set(q0["timings_ms"]) == {"descriptor", "retrieval", "pose"} and q0["timings_ms"]["pose"] > 0
+    assert (tmp_path / "out" / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    if "confidence" in s1:
+        assert (tmp_path / "out" / "precision_recall.csv").is_file() and (
+            tmp_path / "out" / "confidence.json"
+        ).is_file()
+        assert 0.0 <= q0["confidence"] <= 1.0 and set(s1["confidence"]["share_at_precision"]) == {"0.9", "0.95", "0.99"}
     s2 = run_localization(cfg)
     assert s2["map_reused"] and s2["median_position_error_m"] == s1["median_position_error_m"]
     assert 0.0 <= s1["share_within_2m"] <= 1.0 and np.isfinite(s1["median_heading_error_deg"])
+    s3 = run_localization(cfg_hmm)
+    assert s3["sequence"]["window"] == 5 and s3["queries"] == s1["queries"]
 
 
 @pytest.mark.parametrize(
