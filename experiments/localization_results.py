@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import hashlib
 import io
 import json
@@ -95,6 +96,23 @@ def post_process(results, ds, m, seq_cfg=None, fuse=None):
         choice = filter_sequence(res, sess.timestamps_us[ds.split.frame], seq_cfg)
     apply_choice(res, choice, m.yaws, fuse)
     return res
+
+
+def fit_translation_gain(results, ds, m, radius=2.0) -> tuple[float, float]:
+    """Per-axis least-squares factor from estimated to true translations in the chosen map frame's
+    axes, over the queries whose chosen map frame lies within ``radius``."""
+    rows = np.array([r.db_indices[r.map_rank] for r in results])
+    est = np.array([(r.candidates["x"][r.map_rank], r.candidates["y"][r.map_rank]) for r in results])
+    ok = np.linalg.norm(m.positions[rows] - ds.split.xy, axis=1) <= radius
+    c, s = np.cos(m.yaws[rows]), np.sin(m.yaws[rows])
+
+    def local(p):
+        d = p - m.positions[rows]
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1)
+
+    t_est, t_true = local(est)[ok], local(ds.split.xy)[ok]
+    g = (t_est * t_true).sum(0) / np.maximum((t_est**2).sum(0), 1e-12)
+    return float(g[0]), float(g[1])
 
 
 def tune(val_results, val_ds, m, grid, make):
@@ -211,7 +229,17 @@ def main(argv=None) -> None:
             s["cpu_ms_per_query"] = {"descriptor": 1e3 * desc_cpu, "retrieval_and_pose": 1e3 * cpu}
             per[(region, v)] = (res, ds, s)
     # fusion and HMM settings: chosen on val only, then applied to both regions
+    # translation gain: least squares on val's correctly retrieved queries (the map frame's axes)
     vres, vds = per[("val", "pose_rerank")][:2]
+    gain = fit_translation_gain(vres, vds, loc.map)
+    base = loc._pose_cfg
+    loc._pose_cfg = dataclasses.replace(base, translation_gain=gain)
+    for region in ("val", "test"):
+        ds, desc, bev, desc_cpu = queries[region]
+        res, cpu = evaluate(loc, ds, desc, bev, a.top_k, "pose_rerank", seq_cfg)
+        per[(region, "pose_rerank_gain")] = (res, ds, summarize_variant(res, ds, loc.map))
+    loc._pose_cfg = base
+    vres, vds = per[("val", "pose_rerank_gain")][:2]
     fuse = tune(
         vres,
         vds,
@@ -226,13 +254,13 @@ def main(argv=None) -> None:
         for pw in (10.0, 30.0, 100.0)
     ]
     seq_cfg = tune(vres, vds, loc.map, hmm_grid, lambda g: {"seq_cfg": g, "fuse": fuse})
-    out["tuned_on_val"] = {"fuse_radius_m_beta": fuse, "sequence": vars(seq_cfg)}
+    out["tuned_on_val"] = {"translation_gain": gain, "fuse_radius_m_beta": fuse, "sequence": vars(seq_cfg)}
     out["sequence_config"] = vars(seq_cfg)
     for region in ("val", "test"):
-        res, ds, _ = per[(region, "pose_rerank")]
+        res, ds, _ = per[(region, "pose_rerank_gain")]
         for v, kw in (
-            ("pose_rerank_fused", {"fuse": fuse}),
-            ("pose_rerank_fused_hmm", {"fuse": fuse, "seq_cfg": seq_cfg}),
+            ("pose_rerank_gain_fused", {"fuse": fuse}),
+            ("pose_rerank_gain_fused_hmm", {"fuse": fuse, "seq_cfg": seq_cfg}),
         ):
             r2 = post_process(res, ds, loc.map, **kw)
             per[(region, v)] = (r2, ds, summarize_variant(r2, ds, loc.map))
@@ -250,7 +278,15 @@ def main(argv=None) -> None:
         "pose": 1e3 * (pose_cpu - retrieval_cpu),
         "pose_share_of_descriptor": (pose_cpu - retrieval_cpu) / desc_cpu,
     }
-    for v in ("retrieval", "pose", "pose_rerank", "pose_rerank_fused", "pose_rerank_fused_hmm"):
+    variants = (
+        "retrieval",
+        "pose",
+        "pose_rerank",
+        "pose_rerank_gain",
+        "pose_rerank_gain_fused",
+        "pose_rerank_gain_fused_hmm",
+    )
+    for v in variants:
         val_res, _, _ = per[("val", v)]
         res, ds, s = per[("test", v)]
         if v != "retrieval":
@@ -268,12 +304,15 @@ def main(argv=None) -> None:
         }
     a_ok = per[("test", "pose")][2]["_retrieved_ok"]
     b_ok = per[("test", "pose_rerank")][2]["_retrieved_ok"]
-    c_ok = per[("test", "pose_rerank_fused_hmm")][2]["_retrieved_ok"]
+    c_ok = per[("test", "pose_rerank_gain_fused_hmm")][2]["_retrieved_ok"]
     out["paired_tests_test"] = {
         "rerank_vs_top1_R@1": mcnemar_exact(b_ok, a_ok),
         "hmm_vs_rerank_R@1": mcnemar_exact(c_ok, b_ok),
-        "fused_vs_single_within_2m_5deg": mcnemar_exact(
-            per[("test", "pose_rerank_fused")][2]["_ok"], per[("test", "pose_rerank")][2]["_ok"]
+        "hmm_vs_no_hmm_within_2m_5deg": mcnemar_exact(
+            per[("test", "pose_rerank_gain_fused_hmm")][2]["_ok"], per[("test", "pose_rerank_gain_fused")][2]["_ok"]
+        ),
+        "gain_fused_vs_rerank_within_2m_5deg": mcnemar_exact(
+            per[("test", "pose_rerank_gain_fused")][2]["_ok"], per[("test", "pose_rerank")][2]["_ok"]
         ),
     }
     out["load_average_end"] = os.getloadavg()

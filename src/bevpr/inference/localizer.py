@@ -272,7 +272,8 @@ class Localizer:
         qb = m.bev_projection.project(bev.float().cpu())
         ref = torch.from_numpy(np.ascontiguousarray(m.bev[rows])).float()
         rel = estimate_relative_pose(qb.repeat_interleave(k, 0), ref, self.bev_range, self.num_sectors, self.pose)
-        xy, yaw = compose_map_pose(m.positions[rows], m.yaws[rows], rel.yaw, rel.translation)
+        t = rel.translation * np.asarray(self.pose.translation_gain, np.float64)
+        xy, yaw = compose_map_pose(m.positions[rows], m.yaws[rows], rel.yaw, t)
         return {
             "x": xy[:, 0].reshape(B, k),
             "y": xy[:, 1].reshape(B, k),
@@ -308,8 +309,8 @@ class Localizer:
             if self.rerank:
                 rank = cand["peak"].argmax(axis=1)
             if self.pose.fuse_radius_m > 0:
-                fx, fy = fuse_candidates(
-                    cand["x"], cand["y"], cand["peak"], rank, self.pose.fuse_radius_m, self.pose.fuse_beta
+                fx, fy, fyaw = fuse_candidates(
+                    cand["x"], cand["y"], cand["yaw"], cand["peak"], rank, self.pose.fuse_radius_m, self.pose.fuse_beta
                 )
         elif polar_bev is not None and self.is_bev:
             ref = self._map_polar(idx[:, 0])
@@ -327,7 +328,7 @@ class Localizer:
                     (float(c["x"][r]), float(c["y"][r]))
                     if self.pose.fuse_radius_m <= 0
                     else (float(fx[b]), float(fy[b])),
-                    float(c["yaw"][r]),
+                    float(c["yaw"][r]) if self.pose.fuse_radius_m <= 0 else float(fyaw[b]),
                     float(c["relative_yaw"][r]),
                 )
             else:

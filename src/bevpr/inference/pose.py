@@ -51,7 +51,12 @@ class PoseConfig:
         iterations: rounds of (yaw about the common origin, translation at that yaw).
         fuse_radius_m: when > 0, the position is the average of the candidates' position estimates
             within this radius of the chosen one, weighted by ``exp(fuse_beta * (peak - chosen peak))``
-            (neighbouring map frames on both sides of the query cancel each other's bias).
+            (neighbouring map frames on both sides of the query cancel each other's bias); the
+            heading likewise (circular mean).
+        translation_gain: factors on the estimated translation (forward, left) of the map frame's
+            axes: learned BEVs partly stay anchored to their grid, which shrinks the correlation's
+            shift towards zero; the gain is fitted on val (least squares on correctly retrieved
+            queries), never on test. (1, 1): none.
         num_rings: rings of the polar BEV used for the coarse yaw (sectors: the model's S).
     """
 
@@ -62,6 +67,7 @@ class PoseConfig:
     iterations: int = 1
     fuse_radius_m: float = 0.0
     fuse_beta: float = 50.0
+    translation_gain: tuple[float, float] = (1.0, 1.0)
     num_rings: int = 16
 
 
@@ -338,12 +344,13 @@ def compose_map_pose(
 
 
 def fuse_candidates(
-    x: np.ndarray, y: np.ndarray, peak: np.ndarray, chosen: np.ndarray, radius: float, beta: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Peak-weighted mean (B,), (B,) of the candidates' map positions x, y (B, k) metres within ``radius``
-    of the chosen candidate (B,) (see :class:`PoseConfig`)."""
+    x: np.ndarray, y: np.ndarray, yaw: np.ndarray, peak: np.ndarray, chosen: np.ndarray, radius: float, beta: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Peak-weighted means (B,) of the candidates' map poses x, y (B, k) metres and yaw (B, k) radians
+    (circular mean) over the candidates within ``radius`` of the chosen one (B,) (see :class:`PoseConfig`)."""
     ar = np.arange(len(x))
     d = np.hypot(x - x[ar, chosen][:, None], y - y[ar, chosen][:, None])
     w = np.where(d <= radius, np.exp(beta * (peak - peak[ar, chosen][:, None])), 0.0)
     w /= w.sum(axis=1, keepdims=True)
-    return (w * x).sum(axis=1), (w * y).sum(axis=1)
+    fyaw = np.arctan2((w * np.sin(yaw)).sum(axis=1), (w * np.cos(yaw)).sum(axis=1))
+    return (w * x).sum(axis=1), (w * y).sum(axis=1), fyaw
