@@ -42,6 +42,7 @@ from bevpr.evaluation.statistics import mcnemar_exact, wilson_interval
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.inference import Localizer
 from bevpr.inference.bev_projection import BEVProjection
+from bevpr.inference.calibration import fit_translation_gain
 from bevpr.inference.confidence import ConfidenceModel
 from bevpr.inference.map import LocalizationMap
 from bevpr.inference.sequence import SequenceConfig, apply_choice, filter_sequence
@@ -96,23 +97,6 @@ def post_process(results, ds, m, seq_cfg=None, fuse=None):
         choice = filter_sequence(res, sess.timestamps_us[ds.split.frame], seq_cfg)
     apply_choice(res, choice, m.yaws, fuse)
     return res
-
-
-def fit_translation_gain(results, ds, m, radius=2.0) -> tuple[float, float]:
-    """Per-axis least-squares factor from estimated to true translations in the chosen map frame's
-    axes, over the queries whose chosen map frame lies within ``radius``."""
-    rows = np.array([r.db_indices[r.map_rank] for r in results])
-    est = np.array([(r.candidates["x"][r.map_rank], r.candidates["y"][r.map_rank]) for r in results])
-    ok = np.linalg.norm(m.positions[rows] - ds.split.xy, axis=1) <= radius
-    c, s = np.cos(m.yaws[rows]), np.sin(m.yaws[rows])
-
-    def local(p):
-        d = p - m.positions[rows]
-        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1)
-
-    t_est, t_true = local(est)[ok], local(ds.split.xy)[ok]
-    g = (t_est * t_true).sum(0) / np.maximum((t_est**2).sum(0), 1e-12)
-    return float(g[0]), float(g[1])
 
 
 def tune(val_results, val_ds, m, grid, make):
@@ -231,7 +215,7 @@ def main(argv=None) -> None:
     # fusion and HMM settings: chosen on val only, then applied to both regions
     # translation gain: least squares on val's correctly retrieved queries (the map frame's axes)
     vres, vds = per[("val", "pose_rerank")][:2]
-    gain = fit_translation_gain(vres, vds, loc.map)
+    gain = fit_translation_gain(vres, vds.split.xy, loc.map.positions, loc.map.yaws)
     base = loc._pose_cfg
     loc._pose_cfg = dataclasses.replace(base, translation_gain=gain)
     for region in ("val", "test"):

@@ -16,6 +16,7 @@ API); its names are re-exported here for compatibility.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Mapping
 from pathlib import Path
@@ -29,6 +30,7 @@ import bevpr  # noqa: F401  (registers OmegaConf resolvers)
 from bevpr.data.format import atomic_write_bytes
 from bevpr.evaluation.localization import errors, precision_recall, share_at_precision, success, summarize
 from bevpr.geometry.transforms import wrap_angle as wrap_to_pi
+from bevpr.inference.calibration import fit_translation_gain
 from bevpr.inference.checkpoint import load_checkpoint, model_fingerprint, weights_hash
 from bevpr.inference.confidence import ConfidenceModel
 from bevpr.inference.errors import CheckpointError, LocalizeError, MapMismatchError
@@ -139,9 +141,14 @@ def run_localization(cfg: DictConfig) -> dict:
             raise LocalizeError(
                 f"confidence.calibrate_region={cal_region} is the query region: calibrate on another (val)"
             )
-        c_res, _, c_pe, c_he = _localize(loc, query_root, cfg.query.session, cal_region, cfg, seq)
+        c_res, c_ds, c_pe, c_he = _localize(loc, query_root, cfg.query.session, cal_region, cfg, seq)
+        calib = {"region": cal_region}
+        if loc.pose is not None and cfg.pose.get("calibrate_gain", False):
+            gain = fit_translation_gain(c_res, c_ds.split.xy, loc.map.positions, loc.map.yaws, radius)
+            loc.pose = dataclasses.replace(loc.pose, translation_gain=gain)
+            calib["translation_gain"] = gain  # confidence features below were measured with gain (1, 1)
         conf_model = ConfidenceModel.fit(c_res, success(c_pe, c_he, radius, max_head))
-        calib = {"region": cal_region, **(conf_model.meta or {})}
+        calib.update(conf_model.meta or {})
     results, ds, pos_err, head_err = _localize(loc, query_root, cfg.query.session, cfg.query.region, cfg, seq)
     if conf_model is not None:
         for r, p in zip(results, conf_model.predict(results)):
@@ -157,7 +164,7 @@ def run_localization(cfg: DictConfig) -> dict:
             "map_reused": reused,
             "query_session": cfg.query.session,
             "query_region": cfg.query.region,
-            "pose": None if pose is None else vars(pose),
+            "pose": None if loc.pose is None else vars(loc.pose),
             "rerank": loc.rerank,
             "sequence": None if seq is None else vars(seq),
             f"share_within_{radius:g}m_{max_head:g}deg": float(ok.mean()) if len(ok) else float("nan"),

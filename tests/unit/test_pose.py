@@ -107,3 +107,38 @@ def test_compose_map_pose_by_hand():
     # map frame faces +y: its forward 2 m is map +y, its left 1 m is map -x; heading 90 + 180 -> -90 deg
     np.testing.assert_allclose(xy, [[9.0, 7.0]], atol=1e-12)
     assert yaw[0] == pytest.approx(-math.pi / 2)
+
+
+def test_fuse_candidates_by_hand():
+    from bevpr.inference.pose import fuse_candidates
+
+    x = np.array([[0.0, 1.0, 10.0]])
+    y = np.array([[0.0, 0.0, 0.0]])
+    yaw = np.array([[math.radians(10), math.radians(20), 0.0]])
+    peak = np.array([[0.9, 0.9, 0.95]])
+    fx, fy, fyaw = fuse_candidates(x, y, yaw, peak, np.array([0]), radius=2.0, beta=50.0)
+    assert fx[0] == pytest.approx(0.5) and fy[0] == 0.0  # the far candidate is out of the radius
+    assert math.degrees(fyaw[0]) == pytest.approx(15.0)
+
+
+def test_translation_gain_recovers_a_known_shrinkage():
+    from types import SimpleNamespace
+
+    from bevpr.inference.calibration import fit_translation_gain
+
+    rng = np.random.default_rng(0)
+    n = 40
+    map_xy, map_yaw = rng.uniform(-50, 50, (n, 2)), rng.uniform(-math.pi, math.pi, n)
+    t_true = rng.uniform(-1.5, 1.5, (n, 2))  # query in the map frame's axes
+    t_est = t_true * np.array([0.5, 0.25])  # an estimator that shrinks forward by 2, left by 4
+    rot = lambda t: np.stack([np.cos(map_yaw) * t[:, 0] - np.sin(map_yaw) * t[:, 1],  # noqa: E731
+                              np.sin(map_yaw) * t[:, 0] + np.cos(map_yaw) * t[:, 1]], -1)  # fmt: skip
+    est, true = map_xy + rot(t_est), map_xy + rot(t_true)
+    res = [
+        SimpleNamespace(
+            db_indices=np.array([i]), map_rank=0, candidates={"x": est[i : i + 1, 0], "y": est[i : i + 1, 1]}
+        )
+        for i in range(n)
+    ]
+    g = fit_translation_gain(res, true, map_xy, map_yaw)
+    assert g == pytest.approx((2.0, 4.0), rel=1e-9)
