@@ -199,7 +199,6 @@ def main(argv=None) -> None:
             "bev_kb_per_place": loc.map.bev[0].nbytes / 1024,
         },
         "pose_config": vars(loc._pose_cfg),
-        "sequence_config": vars(seq_cfg),
         "threads": a.threads,
         "load_average_start": os.getloadavg(),
         "variants": {},
@@ -223,31 +222,25 @@ def main(argv=None) -> None:
         res, cpu = evaluate(loc, ds, desc, bev, a.top_k, "pose_rerank", seq_cfg)
         per[(region, "pose_rerank_gain")] = (res, ds, summarize_variant(res, ds, loc.map))
     loc._pose_cfg = base
-    vres, vds = per[("val", "pose_rerank_gain")][:2]
-    fuse = tune(
-        vres,
-        vds,
-        loc.map,
-        [(0.0, 0.0)] + [(r, b) for r in (1.5, 3.0) for b in (20.0, 50.0, 100.0)],
-        lambda g: {"fuse": g},
-    )
+    fuse_grid = [(0.0, 0.0)] + [(r, b) for r in (1.5, 3.0) for b in (20.0, 50.0, 100.0)]
     hmm_grid = [
         SequenceConfig(window=w, motion_sigma_m=sg, peak_weight=pw)
         for w in (3, 5)
         for sg in (2.0, 5.0)
         for pw in (10.0, 30.0, 100.0)
     ]
-    seq_cfg = tune(vres, vds, loc.map, hmm_grid, lambda g: {"seq_cfg": g, "fuse": fuse})
-    out["tuned_on_val"] = {"translation_gain": gain, "fuse_radius_m_beta": fuse, "sequence": vars(seq_cfg)}
-    out["sequence_config"] = vars(seq_cfg)
-    for region in ("val", "test"):
-        res, ds, _ = per[(region, "pose_rerank_gain")]
-        for v, kw in (
-            ("pose_rerank_gain_fused", {"fuse": fuse}),
-            ("pose_rerank_gain_fused_hmm", {"fuse": fuse, "seq_cfg": seq_cfg}),
-        ):
-            r2 = post_process(res, ds, loc.map, **kw)
-            per[(region, v)] = (r2, ds, summarize_variant(r2, ds, loc.map))
+    tuned = {"translation_gain": gain}
+    for base_v in ("pose_rerank", "pose_rerank_gain"):
+        vres, vds = per[("val", base_v)][:2]
+        fuse = tune(vres, vds, loc.map, fuse_grid, lambda g: {"fuse": g})
+        seq = tune(vres, vds, loc.map, hmm_grid, lambda g, f=fuse: {"seq_cfg": g, "fuse": f})
+        tuned[base_v] = {"fuse_radius_m_beta": fuse, "sequence": vars(seq)}
+        for region in ("val", "test"):
+            res, ds, _ = per[(region, base_v)]
+            for v, kw in ((f"{base_v}_fused", {"fuse": fuse}), (f"{base_v}_fused_hmm", {"fuse": fuse, "seq_cfg": seq})):
+                r2 = post_process(res, ds, loc.map, **kw)
+                per[(region, v)] = (r2, ds, summarize_variant(r2, ds, loc.map))
+    out["tuned_on_val"] = tuned
     # timings: retrieval alone vs retrieval + pose, interleaved, on the test queries
     ds, desc, bev, desc_cpu = queries["test"]
     tr = [evaluate(loc, ds, desc, bev, a.top_k, "retrieval", seq_cfg)[1] for _ in range(2)]
@@ -288,15 +281,15 @@ def main(argv=None) -> None:
         }
     a_ok = per[("test", "pose")][2]["_retrieved_ok"]
     b_ok = per[("test", "pose_rerank")][2]["_retrieved_ok"]
-    c_ok = per[("test", "pose_rerank_gain_fused_hmm")][2]["_retrieved_ok"]
+    c_ok = per[("test", "pose_rerank_fused_hmm")][2]["_retrieved_ok"]
     out["paired_tests_test"] = {
         "rerank_vs_top1_R@1": mcnemar_exact(b_ok, a_ok),
         "hmm_vs_rerank_R@1": mcnemar_exact(c_ok, b_ok),
         "hmm_vs_no_hmm_within_2m_5deg": mcnemar_exact(
-            per[("test", "pose_rerank_gain_fused_hmm")][2]["_ok"], per[("test", "pose_rerank_gain_fused")][2]["_ok"]
+            per[("test", "pose_rerank_fused_hmm")][2]["_ok"], per[("test", "pose_rerank_fused")][2]["_ok"]
         ),
-        "gain_fused_vs_rerank_within_2m_5deg": mcnemar_exact(
-            per[("test", "pose_rerank_gain_fused")][2]["_ok"], per[("test", "pose_rerank")][2]["_ok"]
+        "fused_vs_rerank_within_2m_5deg": mcnemar_exact(
+            per[("test", "pose_rerank_fused")][2]["_ok"], per[("test", "pose_rerank")][2]["_ok"]
         ),
     }
     out["load_average_end"] = os.getloadavg()

@@ -445,3 +445,29 @@ def test_bad_query_input_and_maps_are_refused_by_name(loc, tmp_path):
     ):
         LocalizationMap.load(tmp_path / "nan")
     assert loc.map is m  # nothing replaced by a refused map
+
+
+def test_cli_on_an_own_rig_recording(ckpt, tmp_path):
+    """Another rig (two distorted 40x30 cameras, converted by bevpr.data.own_rig): the model localizes
+    the frames of one run in a map of another (same poses) with the same CLI."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from tests.fixtures.own_rig_raw import write_own_rig
+
+    from bevpr.data import own_rig
+
+    write_own_rig(tmp_path / "raw", sessions=("run1", "run2"), n_frames=3)
+    root = own_rig.convert_own_rig(tmp_path / "raw", tmp_path / "prepared", image_size=[24, 32], image_ext=".png")
+    over = [
+        f"checkpoint={ckpt}",
+        f"map.root={root}",
+        "map.session=run1",
+        "query.session=run2",
+        f"output_dir={tmp_path / 'out'}",
+        "top_k=2",
+    ]
+    with initialize_config_dir(CONF, version_base="1.3"):
+        s = run_localization(compose("localize", overrides=over))
+    assert s["queries"] == 3 and s["map_frames"] == 3 and np.isfinite(s["median_position_error_m"])
+    assert (tmp_path / "out" / "localize.json").is_file() and (tmp_path / "out" / "trajectory.png").is_file()
