@@ -140,6 +140,55 @@ def summarize_variant(results, ds, m, radius=2.0, max_head=5.0):
     }
 
 
+def render_markdown(out: dict) -> str:
+    """The results table (test region of the query session; settings chosen on val)."""
+
+    def pct(c):
+        return f"{100 * c['share']:.1f}% ({c['k']}/{c['n']}, 95% CI {100 * c['ci95'][0]:.1f}-{100 * c['ci95'][1]:.1f})"
+
+    t = out["timings_cpu_ms_per_query"]
+    lines = [
+        "# Localization results",
+        "",
+        f"Command: `{out['command']}` (commit {out['commit']}). Checkpoint `{out['checkpoint']}` (epoch "
+        f"{out['checkpoint_epoch']}, sha1 {out['checkpoint_sha1']}); world `{out['world']}`. Map: every frame of "
+        f"`{out['map']['session']}` ({out['map']['frames']} frames, BEVs {out['map']['bev_dims']} PCA channels = "
+        f"{out['map']['bev_kb_per_place']:.0f} KB a place, {100 * out['map']['bev_explained_variance']:.1f}% of the "
+        "variance). Queries: the `query` session's test region; every setting chosen on its val region. "
+        f"Load average at the start {out['load_average_start'][0]:.1f} (2 shared cores), {out['threads']} torch thread(s).",
+        "",
+        "| variant (test) | R@1 (2 m) | median position error, correct retrievals | median heading error, correct | within 2 m and 5 deg | share at 90 / 95 / 99% precision |",
+        "|---|---|---|---|---|---|",
+    ]
+    for v, d in out["variants"].items():
+        x = d["test"]
+        c = x["correct_retrieval"]
+        sp = x.get("confidence", {}).get("share_within_2m_5deg_at_precision")
+        spt = " / ".join(f"{100 * sp[k]['share']:.1f}%" for k in ("0.9", "0.95", "0.99")) if sp else "-"
+        lines.append(
+            f"| {v} | {pct(x['R@1_chosen_frame_within_2m'])} | {c['median_position_error_m']:.3f} m | "
+            f"{c['median_heading_error_deg']:.2f} deg | {pct(x['within_2m_5deg'])} | {spt} |"
+        )
+    lines += [
+        "",
+        f"Descriptor R@1 of the top-1 (no re-ranking): {pct(out['variants']['pose']['test']['R@1_descriptor_top1_within_2m'])}.",
+        "",
+        f"CPU time per query (one thread, measured interleaved in one process): descriptor {t['descriptor']:.1f} ms, "
+        f"retrieval {t['retrieval']:.3f} ms, pose (top-{out.get('top_k', 5)}) {t['pose']:.2f} ms = "
+        f"{100 * t['pose_share_of_descriptor']:.1f}% of the descriptor time.",
+        "",
+        "Paired tests on the same test queries (exact McNemar): "
+        + "; ".join(
+            f"{k}: {v['a_only']} vs {v['b_only']} queries, p = {v['p']:.2g}"
+            for k, v in out["paired_tests_test"].items()
+        ),
+        "",
+        f"Settings chosen on val: `{json.dumps(out['tuned_on_val'])}`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
@@ -149,7 +198,11 @@ def main(argv=None) -> None:
     ap.add_argument("--top-k", type=int, default=5)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default="experiments/localization_results.json")
+    ap.add_argument("--render-only", action="store_true", help="rewrite the .md from an existing --out json")
     a = ap.parse_args(argv)
+    if a.render_only:
+        Path(a.out).with_suffix(".md").write_text(render_markdown(json.loads(Path(a.out).read_text())))
+        return
     torch.set_num_threads(a.threads)
     torch.set_grad_enabled(False)
     loc = Localizer.from_checkpoint(a.checkpoint)
@@ -294,7 +347,9 @@ def main(argv=None) -> None:
     }
     out["load_average_end"] = os.getloadavg()
     out["wall_s"] = time.time() - t0
+    out["top_k"] = a.top_k
     Path(a.out).write_text(json.dumps(out, indent=1, default=float))
+    Path(a.out).with_suffix(".md").write_text(render_markdown(json.loads(Path(a.out).read_text())))
     print(json.dumps({k: out[k] for k in ("timings_cpu_ms_per_query", "paired_tests_test")}, indent=1, default=float))
     for v, d in out["variants"].items():
         t = d["test"]
