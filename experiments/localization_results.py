@@ -312,6 +312,8 @@ def main(argv=None) -> None:
         "retrieval",
         "pose",
         "pose_rerank",
+        "pose_rerank_fused",
+        "pose_rerank_fused_hmm",
         "pose_rerank_gain",
         "pose_rerank_gain_fused",
         "pose_rerank_gain_fused_hmm",

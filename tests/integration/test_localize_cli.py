@@ -66,6 +66,7 @@ def test_fast_run_then_localize_agrees_with_the_test_evaluation(tmp_path):
         "query.region=test",
         f"hydra.run.dir={loc_dir}",
         f"map.path={tmp_path / 'map'}",
+        "pose=none",  # the retrieval-only answer is the evaluation's; pose=bev re-ranks and moves it
     )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "median position error" in r.stdout
@@ -77,3 +78,12 @@ def test_fast_run_then_localize_agrees_with_the_test_evaluation(tmp_path):
     assert s["median_heading_error_deg"] == pytest.approx(metrics["test/yaw_err_all_p50"], abs=0.05)
     rows = (loc_dir / "localize.csv").read_text().splitlines()
     assert len(rows) == 1 + s["queries"]
+    # with metric pose (the default) on the same map: re-ranking by the BEV peak and metric positions
+    pose_dir = tmp_path / "loc_pose"
+    r = localize_cli(
+        f"checkpoint={out}", "map.session=db", "map.region=test", "query.session=query", "query.region=test",
+        f"hydra.run.dir={pose_dir}", f"map.path={tmp_path / 'map_pose'}",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    sp = json.loads((pose_dir / "localize_summary.json").read_text())
+    assert sp["queries"] == s["queries"] and sp["pose"] is not None and sp["median_timings_ms"]["pose"] > 0
