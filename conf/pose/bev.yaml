@@ -12,4 +12,4 @@ num_rings: 16             # rings of the polar resampling for the yaw steps
 fuse_radius_m: 1.5        # position (and heading) = peak-weighted mean of the candidates within this radius of the chosen one (0: off)
 fuse_beta: 50.0           # weight exp(fuse_beta * (peak - chosen peak)); radius and beta chosen on val
 translation_gain: [1.0, 1.0]  # factors on the estimated shift (forward, left); fitted on val with calibrate_gain
-calibrate_gain: true      # with confidence.calibrate_region: fit translation_gain on that region first
+calibrate_gain: false     # with confidence.calibrate_region: fit translation_gain there first (off: on val it raised the median error)

@@ -314,7 +314,7 @@ def test_cli_config_writes_outputs_and_reuses_the_map(ckpt, world, tmp_path, cap
     assert s2["map_reused"] and s2["median_position_error_m"] == s1["median_position_error_m"]
     assert 0.0 <= s1["share_within_2m"] <= 1.0 and np.isfinite(s1["median_heading_error_deg"])
     s3 = run_localization(cfg_hmm)
-    assert s3["sequence"]["window"] == 5 and s3["queries"] == s1["queries"]
+    assert s3["sequence"]["window"] == 3 and s3["queries"] == s1["queries"]
 
 
 @pytest.mark.parametrize(

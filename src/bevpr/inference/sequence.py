@@ -25,9 +25,9 @@ from bevpr.inference.errors import LocalizeError
 class SequenceConfig:
     """The ``sequence`` group of ``conf/localize.yaml`` (``sequence=hmm``)."""
 
-    window: int = 5
-    motion_sigma_m: float = 3.0
-    peak_weight: float = 10.0
+    window: int = 3
+    motion_sigma_m: float = 2.0
+    peak_weight: float = 100.0
     distance_weight: float = 0.0
     floor: float = 0.05
     max_gap_s: float = 2.0
