@@ -1,5 +1,5 @@
 # python -m bevpr.train [group=option ...] [key=value ...]      (multirun: -m backbone=tiny,resnet18 seed=1,2)
-# Groups (flat, DESIGN.md): data backbone encoder aggregator fusion lidar loss optimizer scheduler trainer
+# Groups (flat, docs/design.md): data backbone encoder aggregator fusion lidar loss optimizer scheduler trainer
 # logger callbacks debug hydra/launcher. Default: the paper's method (encoder=deformable aggregator=dft) on the
 # synthetic world, CPU; the panorama-GeM baseline is encoder=panorama.
 defaults:
@@ -20,6 +20,8 @@ defaults:
   - override hydra/launcher: basic      # hydra/launcher=submitit_slurm (or slurm) with the `slurm` extra
 
 seed: 0
+precision: auto       # bf16-mixed | 32-true | 16-mixed | auto: bf16-mixed where the CPU (AMX-BF16/AVX512-BF16) or
+                      # GPU has native bf16, else 32-true (GPU: 16-mixed); resolved at start, recorded in the checkpoint
 ckpt_path: null       # resume: `last` (newest last.ckpt of this run dir, else of outputs/train) or a path
 test_after_fit: true  # evaluate the best checkpoint (val/R@1) on the test split at the end
 
@@ -44,7 +46,7 @@ datamodule:
     enabled: true
     color_jitter: {brightness: 0.3, contrast: 0.3, saturation: 0.3}
     erase_p: 0.3
-    random_yaw: true       # exact body-frame yaw (DESIGN.md); panorama: whole-column roll
+    random_yaw: true       # exact body-frame yaw (docs/design.md); panorama: whole-column roll
   seed: ${seed}
   persistent_workers: true
   pin_memory: false
@@ -60,6 +62,7 @@ hydra:
     dir: ${paths.root}/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
   job:
+    name: train            # pinned: the log file is train.log however bevpr is started
     chdir: false
     config:
       override_dirname:

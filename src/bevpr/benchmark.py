@@ -18,17 +18,20 @@ import logging
 import sys
 from pathlib import Path
 
-import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
+from bevpr.cli import hydra_entry, run_cli
+from bevpr.errors import ConfigError
 from bevpr.evaluate import (
+    _COMMAND,
     build_datamodule,
     evaluation_trainer,
     load_module,
     merge_into_checkpoint_config,
     plain_overrides_to_forced,
+    typed_command,
     user_added_keys,
 )
 
@@ -56,11 +59,11 @@ def benchmark_suites(cfg: DictConfig, data: DictConfig) -> list[dict]:
     towns = [int(s) for s in (cfg.get("towns") or [])]
     for seed in towns:
         if seed == int(data.seed):
-            raise ValueError(f"benchmark.towns: {seed} is the checkpoint's own town (data.seed={data.seed})")
+            raise ConfigError(f"benchmark.towns: {seed} is the checkpoint's own town (data.seed={data.seed})")
         suites.append({"name": f"town{seed}", "overrides": {"data.seed": seed}, "sessions": town_sessions})
     for rig in cfg.get("rigs") or []:
         if not towns:
-            raise ValueError("benchmark.rigs: give at least one held-out town (towns=[...]) to place the rig in")
+            raise ConfigError("benchmark.rigs: give at least one held-out town (towns=[...]) to place the rig in")
         over = {"data.seed": towns[0], "data.rig": rig}
         suites.append({"name": f"town{towns[0]}-{rig}", "overrides": over, "sessions": town_sessions})
     return suites
@@ -89,14 +92,21 @@ def run_benchmark(cfg: DictConfig) -> dict:
         trainer, callbacks = evaluation_trainer(cfg)
         trainer.test(module, datamodule=dm, verbose=False)
         evals = next(cb.evaluations["test"] for cb in callbacks if hasattr(cb, "evaluations"))
-        write_stage_files(out_dir / suite["name"], "test", evals)
+        suite_dir = out_dir / suite["name"]
+        write_stage_files(suite_dir, "test", evals)
+        # the suite's merged config and label: bevpr.reporting.table then groups the benchmarks of several
+        # seeds per suite (mean +- std), bevpr.compare pairs them by seed
+        atomic_write_text(suite_dir / "checkpoint_config.yaml", OmegaConf.to_yaml(merged, resolve=True))
         over = " ".join(f"{k}={v}" for k, v in suite["overrides"].items()) or "-"
+        atomic_write_text(
+            suite_dir / "run_label.txt", f"{suite['name']} ({over})\n" if suite["overrides"] else "world\n"
+        )
         rows += summary_rows(suite["name"], {s: session_summary(ev) for s, ev in evals.items()}, {"overrides": over})
     doc = results_doc(
         f"Benchmark of {cfg.ckpt_path}",
         rows,
         note="test region; held-out sessions, towns (data.seed) and rigs; no retraining",
-        command=" ".join(["python -m bevpr.benchmark", *sys.argv[1:]]),
+        command=typed_command("bevpr.benchmark"),
     )
     write_results(out_dir / "benchmark.json", doc)
     table = markdown_table(doc, columns=list(cfg.metrics))
@@ -105,15 +115,16 @@ def run_benchmark(cfg: DictConfig) -> dict:
     return doc
 
 
-@hydra.main(version_base="1.3", config_path="../../conf", config_name="benchmark")
+@hydra_entry("bevpr-benchmark", "benchmark")
 def _hydra_main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)
     run_benchmark(cfg)
 
 
 def main() -> None:
+    _COMMAND["line"] = " ".join(["python -m bevpr.benchmark", *sys.argv[1:]])
     sys.argv = [sys.argv[0], *plain_overrides_to_forced(sys.argv[1:])]
-    _hydra_main()
+    run_cli("bevpr-benchmark", _hydra_main)
 
 
 if __name__ == "__main__":

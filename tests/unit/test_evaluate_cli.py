@@ -8,10 +8,10 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
-from place_data_helpers import data_config, write_place_dataset
 
 from bevpr.data.format import PlaceDatasetError
 from bevpr.evaluate import merge_into_checkpoint_config, plain_overrides_to_forced, run_evaluation
+from tests.fixtures.place_world import data_config, write_place_dataset
 
 CONF = str(Path(__file__).resolve().parents[2] / "conf")
 TINY_MODEL = [
@@ -69,7 +69,7 @@ def test_merge_into_checkpoint_config_checks_keys():
     m = merge_into_checkpoint_config(train, ev)
     assert m.data.seed == 7 and list(m.data.test.queries) == ["night"] and m.data.rig == "default"
     assert train.data.seed == 0  # the checkpoint's config is not modified
-    with pytest.raises(KeyError, match=r"data\.sed: not a key of the checkpoint's config .*'seed'.*\+data\.sed="):
+    with pytest.raises(ValueError, match=r"data\.sed: not a key of the checkpoint's config .*'seed'.*\+data\.sed="):
         merge_into_checkpoint_config(train, OmegaConf.create({"data": {"sed": 7}}))
     assert merge_into_checkpoint_config(train, OmegaConf.create({"data": {"new": 1}}), ["data.new"]).data.new == 1
 
@@ -97,7 +97,7 @@ def test_evaluate_refuses_unknown_session_and_typo(ckpt, tmp_path):
     with pytest.raises(PlaceDatasetError, match=r"data\.test\.queries: unknown session 'fog'; the dataset's sessions"):
         run_evaluation(cfg)
     cfg = _eval_cfg("evaluate", f"ckpt_path={ckpt}", "data.revisit_radus=5", f"paths.output_dir={tmp_path}")
-    with pytest.raises(KeyError, match="data.revisit_radus: not a key"):
+    with pytest.raises(ValueError, match="data.revisit_radus: not a key"):
         run_evaluation(cfg)
 
 
@@ -142,6 +142,25 @@ def test_benchmark_suites_and_run(ckpt, tmp_path):
     assert r1["n"] > 0 and r1["block"][0] <= r1["value"] <= r1["block"][1]
     assert (out / "benchmark.md").read_text().startswith("| model / run | session |")
     assert (out / "world" / "test_queries.csv").is_file()
+    # the benchmark of a second seed's checkpoint: bevpr.reporting.table gives mean +- std per suite and session
+    from bevpr.reporting.runs import find_runs
+    from bevpr.reporting.table import aggregate
+
+    ck = torch.load(ckpt, weights_only=False)
+    ck["hyper_parameters"]["cfg"]["seed"] = 1
+    torch.save(ck, tmp_path / "seed1.ckpt")
+    out1 = tmp_path / "bench1"
+    run_benchmark(
+        _eval_cfg(
+            "benchmark", f"ckpt_path={tmp_path / 'seed1.ckpt'}", "datamodule.num_workers=0", f"paths.output_dir={out1}"
+        )
+    )
+    rows = aggregate(find_runs(out) + find_runs(out1), metrics=("R@1",))
+    assert [(r["label"], r["session"], r["seeds"]) for r in rows] == [
+        ("world", "query", [0, 1]),
+        ("world", "night", [0, 1]),
+    ]
+    assert rows[1]["metrics"]["R@1"]["std"] == 0.0 and rows[1]["metrics"]["R@1"]["value"] == r1["value"]
 
 
 def test_naive_baseline_runs_on_the_evaluation_split(ckpt, tmp_path):
@@ -163,3 +182,12 @@ def test_naive_baseline_runs_on_the_evaluation_split(ckpt, tmp_path):
     # same database, queries and exclusion as the model's evaluation: the paired comparison accepts them
     res = compare_runs(find_runs(ev), find_runs(tmp_path / "naive"), n_boot=200)
     assert res["query"]["a"]["n"] == res["query"]["b"]["n"] == doc["rows"][0]["metrics"]["R@1"]["n"]
+
+
+def test_heldout_sessions_of_the_default_world():
+    from bevpr.benchmark import heldout_sessions
+
+    with initialize_config_dir(CONF, version_base="1.3"):
+        data = compose("train", overrides=["data.test.queries=[night]"]).data
+    s = heldout_sessions(data)
+    assert s[0] == "night" and "db" not in s and "query" in s and len(s) == len(set(s))

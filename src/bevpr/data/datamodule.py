@@ -1,4 +1,4 @@
-"""LightningDataModule over the place-dataset format (DESIGN.md "Splits").
+"""LightningDataModule over the place-dataset format (docs/design.md, "Splits").
 
 - train: train-region frames of ``data.train_sessions``; positives within ``positive_radius``
   (KD-tree, once), batches of positive pairs (:class:`PositivePairBatchSampler`), augmentation on.
@@ -17,12 +17,10 @@ recall callback sorts descriptors back by ``batch["index"]``.
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import lightning as L
-import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, DistributedSampler
@@ -162,8 +160,10 @@ class PlaceDataModule(L.LightningDataModule):
         self.negative_radius = float(self.data.get("negative_radius", 3.0))
         self.revisit_radius = float(self.data.get("revisit_radius", 2.0))
         self.sessions = None
+        self._regions_read: dict[str, set[str]] = {}  # session -> regions read (the synthetic world renders lazily)
         self.train_set = self.val_set = self.test_set = None
         self.train_positives = None
+        self._sampler_state: dict | None = None  # from a checkpoint, applied to the next train sampler
 
     # ------------------------------------------------------------------ setup
     def _needs(self, stage: str | None) -> tuple[list[str], list[str]]:
@@ -188,8 +188,12 @@ class PlaceDataModule(L.LightningDataModule):
                 if part in regions:
                     check_sessions(self.data, part, known)
         self.sessions = dict(self.sessions or {})
-        missing = [n for n in names if n not in self.sessions]
+        lazy = self.root_override is None and self.data.get("name") == "synthetic"  # renders only what is asked
+        read = self._regions_read
+        missing = [n for n in names if n not in self.sessions or (lazy and not set(regions) <= read.get(n, set()))]
         if missing:
+            # a session read for fit (train, val regions) is read again with the test region when test needs it
+            regions = sorted(set(regions).union(*(read.get(n, set()) for n in missing)))
             root = Path(self.root_override) if self.root_override else resolve_dataset_root(self.data, names, regions)
             if self.data.get("name") != "synthetic" or self.root_override:
                 known = known_sessions(self.data, root)
@@ -198,6 +202,8 @@ class PlaceDataModule(L.LightningDataModule):
                         check_sessions(self.data, part, known)
             self.root = root
             self.sessions.update(read_dataset(root, missing))
+            for n in missing:
+                read[n] = read.get(n, set()) | set(regions)
         return self.sessions
 
     def _eval_split(self, part: str, region: str) -> Split:
@@ -297,6 +303,9 @@ class PlaceDataModule(L.LightningDataModule):
 
     def train_dataloader(self) -> DataLoader:
         self.train_sampler = self.train_batch_sampler()
+        if self._sampler_state is not None:  # resuming: skip the batches of this epoch the checkpoint has seen
+            self.train_sampler.load_state_dict(self._sampler_state)
+            self._sampler_state = None
         return DataLoader(self.train_set, batch_sampler=self.train_sampler, **self._loader_kwargs())
 
     def _eval_loader(self, ds: PlaceDataset) -> DataLoader:
@@ -316,15 +325,17 @@ class PlaceDataModule(L.LightningDataModule):
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:
+        """Saved in every checkpoint: the sampler's epoch and how many of its batches the weights have seen
+        (from the trainer's progress; the sampler itself runs ahead, the loader prefetches)."""
         sampler = getattr(self, "train_sampler", None)
-        return {"sampler": sampler.state_dict()} if sampler is not None else {}
+        if sampler is None:
+            return {}
+        state = sampler.state_dict()
+        trainer = getattr(self, "trainer", None)
+        if trainer is not None and trainer.state.fn == "fit":
+            state["epoch"] = trainer.current_epoch
+            state["start_batch"] = trainer.fit_loop.epoch_loop.batch_progress.current.processed
+        return {"sampler": state}
 
     def load_state_dict(self, state: dict) -> None:
         self._sampler_state = state.get("sampler")
-
-
-def cpu_count() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
-__all__ = ["PlaceDataModule", "resolve_dataset_root", "np"]

@@ -24,7 +24,6 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import lightning as L
 import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback
@@ -221,6 +220,7 @@ class DataWaitMonitor(Callback):
         self._last_end = None
         self._start = None
         self._epoch_first = True
+        self._ep_wait = self._ep_compute = 0.0  # also for a mid-epoch resume, which skips on_train_epoch_start
         self.history = []
 
     def on_train_epoch_start(self, trainer, pl_module) -> None:
@@ -280,4 +280,4 @@ class DataWaitMonitor(Callback):
         )
 
 
-__all__ = ["RecallCallback", "DataWaitMonitor", "L"]
+__all__ = ["RecallCallback", "DataWaitMonitor"]

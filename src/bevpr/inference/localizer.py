@@ -35,6 +35,7 @@ from bevpr.inference.batch import as_batch, check_batch
 from bevpr.inference.checkpoint import LoadedModel, descriptor_dim, load_place_model, model_fingerprint
 from bevpr.inference.errors import LocalizeError, MapMismatchError
 from bevpr.inference.forward import embed_outputs
+from bevpr.inference.index import IndexSpec
 from bevpr.inference.map import LocalizationMap
 from bevpr.inference.pose import PoseConfig, compose_map_pose, estimate_relative_pose, fuse_candidates
 from bevpr.inference.result import LocalizationResult
@@ -176,18 +177,32 @@ class Localizer:
         num_workers: int = 0,
         max_polar_bytes: int = 1 << 30,
         bev_dims: int = 8,
+        index: IndexSpec | None = None,
+        path: str | Path | None = None,
     ) -> LocalizationMap:
         """Embed the frames of a database ``session`` (of ``region``, or all); the map becomes this
         localizer's and is returned (:func:`bevpr.inference.map_builder.build_map`). BEV models with
         ``pose`` keep ``bev_dims``-channel Cartesian BEVs; ``polar`` chooses whether polar BEVs are kept
         for the retrieval-only heading (``store`` | ``recompute`` | ``auto``: store when the total is at
-        most ``max_polar_bytes``)."""
+        most ``max_polar_bytes``). ``index``: the search index (None: exact flat); ``path``: stream the map
+        to this folder as it is built (bounded memory; the way to build large maps) and use it from there."""
         from bevpr.inference.map_builder import build_map
 
         if self.pose is not None and polar == "auto":
             polar = "recompute"  # metric pose uses the Cartesian BEVs; polar ones only on demand
         m, ds = build_map(
-            self, dataset_root, session, region, polar, batch_size, num_workers, max_polar_bytes, bev_dims=bev_dims
+            self,
+            dataset_root,
+            session,
+            region,
+            polar,
+            batch_size,
+            num_workers,
+            max_polar_bytes,
+            bev_dims=bev_dims,
+            index=index,
+            path=path,
+            progress=path is not None,
         )
         self.map, self._map_dataset = m, ds
         return m

@@ -8,19 +8,28 @@ Per frame the map keeps the descriptor, the pose, the frame id and, for BEV mode
 - the polar BEV (float16, C x R x S x 2 bytes, 1.2 MB at 128 x 40 x 120) for the retrieval-only
   heading (``polar="store"``; ``"auto"``: when the total fits ``max_polar_bytes``; ``"recompute"``:
   none, the candidates are re-embedded from the dataset when needed).
+
+With ``path`` the map is streamed to disk batch by batch (:func:`~bevpr.inference.map_store.write_map`:
+memory is one batch, the index and the stored polar BEVs, if any) and loaded back memory-mapped;
+without it, it is assembled in memory (maps up to ~10^5 places). ``index`` chooses the search index.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from bevpr.errors import ConfigError
 from bevpr.inference.bev_projection import BEVProjection
 from bevpr.inference.errors import LocalizeError
-from bevpr.inference.map import LocalizationMap
+from bevpr.inference.index import IndexSpec
+from bevpr.inference.map import LocalizationMap, bev_projection_arrays
+from bevpr.inference.map_store import MapBatch, write_map
+from bevpr.inference.packing import packing_for_model
 
 log = logging.getLogger(__name__)
 
@@ -37,79 +46,112 @@ def build_map(
     store_bev: bool | None = None,
     bev_dims: int = 8,
     fit_frames: int = 128,
-) -> LocalizationMap:
-    """Embed the frames of ``session`` (of ``region``, or all) with the localizer ``loc``'s model.
+    index: IndexSpec | None = None,
+    path: str | Path | None = None,
+    progress: bool = False,
+) -> tuple[LocalizationMap, object]:
+    """Embed the frames of ``session`` (of ``region``, or all) with the localizer ``loc``'s model
+    -> (map, its PlaceDataset).
 
     ``store_bev``: keep projected Cartesian BEVs (default: when ``loc`` estimates metric poses).
+    ``path``: stream the map into this folder (the previous map there is kept until the new one is
+    complete). ``index``: the index kind and settings (None: exact flat); DFT descriptors are packed.
     """
     if polar not in ("auto", "store", "recompute"):
-        raise ValueError(f"build_map: polar must be 'auto', 'store' or 'recompute', got '{polar}'")
+        raise ConfigError(f"build_map: polar (map.polar) must be 'auto', 'store' or 'recompute', got '{polar}'")
     ds = loc.dataset(dataset_root, session, region)
     N = len(ds)
+    split, sess = ds.split, ds.split.sessions[0]
+    frame_ids = np.array([sess.frames[i].frame_id for i in split.frame], np.int64)
     store_bev = bool(loc.is_bev and (loc.pose is not None if store_bev is None else store_bev))
-    store_polar = None if (loc.is_bev and polar == "auto") else (loc.is_bev and polar == "store")
-    descs, polars, bevs, pending = [], [], [], []
-    proj: BEVProjection | None = None
-
-    def flush(final: bool) -> None:
-        nonlocal proj, pending
-        if not pending or (proj is None and not final and sum(len(b) for b in pending) < fit_frames):
-            return
-        raw = torch.cat(pending)
-        if proj is None:
-            proj = BEVProjection.fit(raw, bev_dims)
-        bevs.append(proj.project(raw).to(torch.float16).cpu().numpy())
-        pending = []
-
-    for batch in loc._loader(ds, batch_size, num_workers):
-        out = loc.embed(batch, want_bev=store_bev)
-        desc = out["descriptor"].cpu().numpy()
-        if not np.isfinite(desc).all():
-            raise LocalizeError(
-                f"build_map: the model gave non-finite descriptors for {dataset_root}/{session} frames "
-                f"{np.asarray(batch['index'])[~np.isfinite(desc).all(1)].tolist()[:5]} (corrupt images or weights?)"
-            )
-        descs.append(desc)
-        if store_polar is None:  # auto: decided on the first batch from the measured polar BEV size
-            store_polar = N * out["polar_bev"][0].numel() * 2 <= max_polar_bytes
-        if store_polar:
-            polars.append(out["polar_bev"].to(torch.float16).cpu().numpy())
-        if store_bev:
-            pending.append(out["bev"].float().cpu())
-            flush(final=False)
-    if store_bev:
-        flush(final=True)
-    descriptors = np.concatenate(descs).astype(np.float32) if descs else np.zeros((0, loc.descriptor_dim()), np.float32)
+    st: dict = {"polar": None if (loc.is_bev and polar == "auto") else (loc.is_bev and polar == "store")}
+    st.update(polars=[], proj=None)
     fp = loc.fingerprint()
-    if descriptors.shape[1] != fp["descriptor_dim"]:
-        raise LocalizeError(
-            f"build_map: the model gives {descriptors.shape[1]}-d descriptors, expected {fp['descriptor_dim']}"
+
+    def place_batch(desc, s, e, bev=None) -> MapBatch:
+        return MapBatch(desc, split.xy[s:e], split.yaw[s:e], frame_ids[s:e], split.frame[s:e], bev)
+
+    def flush(pending: list) -> Iterator[MapBatch]:
+        if st["proj"] is None:
+            st["proj"] = BEVProjection.fit(torch.cat([p[3] for p in pending]), bev_dims)
+        for desc, s, e, raw in pending:
+            yield place_batch(desc, s, e, st["proj"].project(raw).to(torch.float16).cpu().numpy())
+        pending.clear()
+
+    def batches() -> Iterator[MapBatch]:
+        pending, s = [], 0
+        for batch in loc._loader(ds, batch_size, num_workers):
+            out = loc.embed(batch, want_bev=store_bev)
+            desc = out["descriptor"].cpu().numpy().astype(np.float32)
+            if not np.isfinite(desc).all():
+                raise LocalizeError(
+                    f"build_map: the model gave non-finite descriptors for {dataset_root}/{session} frames "
+                    f"{np.asarray(batch['index'])[~np.isfinite(desc).all(1)].tolist()[:5]} (corrupt images or weights?)"
+                )
+            if desc.shape[1] != fp["descriptor_dim"]:
+                raise LocalizeError(
+                    f"build_map: the model gives {desc.shape[1]}-d descriptors, expected {fp['descriptor_dim']}"
+                )
+            if st["polar"] is None:  # auto: decided on the first batch from the measured polar BEV size
+                st["polar"] = N * out["polar_bev"][0].numel() * 2 <= max_polar_bytes
+            if st["polar"]:
+                st["polars"].append(out["polar_bev"].to(torch.float16).cpu().numpy())
+            e = s + len(desc)
+            if not store_bev:
+                yield place_batch(desc, s, e)
+            else:
+                pending.append((desc, s, e, out["bev"].float().cpu()))
+                if st["proj"] is not None or e >= fit_frames:  # the projection is fitted on the first frames
+                    yield from flush(pending)
+            s = e
+        if pending:
+            yield from flush(pending)
+
+    def side_arrays() -> dict:
+        side = bev_projection_arrays(st["proj"]) if st["proj"] is not None else {}
+        if st["polar"]:
+            side["polar"] = np.concatenate(st["polars"])
+        return side
+
+    meta = {"checkpoint": loc.checkpoint_path, "bev_range_m": loc.bev_range}
+    packing = packing_for_model(loc.model)
+    if path is not None:
+        header = {"session": session, "region": region, "dataset_root": str(Path(dataset_root).resolve())}
+        header.update(fingerprint=fp, **meta)
+        write_map(path, batches(), header, index, packing, side_arrays, total=N, progress=progress)
+        m = LocalizationMap.load(path)
+    else:
+        parts = list(batches())
+        cat = lambda key: np.concatenate([getattr(b, key) for b in parts])  # noqa: E731
+        side = side_arrays()
+        m = LocalizationMap(
+            descriptors=cat("descriptors"),
+            positions=cat("positions"),
+            yaws=cat("yaws"),
+            frame_ids=cat("frame_ids"),
+            frames=cat("frames"),
+            session=session,
+            region=region,
+            dataset_root=str(Path(dataset_root).resolve()),
+            fingerprint=fp,
+            polar=side.get("polar"),
+            bev=cat("bev") if store_bev else None,
+            bev_projection=st["proj"],
+            meta=meta,
+            index_spec=index,
+            packing=packing,
         )
-    sess = ds.split.sessions[0]
-    m = LocalizationMap(
-        descriptors=descriptors,
-        positions=ds.split.xy.copy(),
-        yaws=ds.split.yaw.copy(),
-        frame_ids=np.array([sess.frames[i].frame_id for i in ds.split.frame], np.int64),
-        frames=ds.split.frame.copy(),
-        session=session,
-        region=region,
-        dataset_root=str(Path(dataset_root).resolve()),
-        fingerprint=fp,
-        polar=np.concatenate(polars) if store_polar else None,
-        bev=np.concatenate(bevs) if store_bev else None,
-        bev_projection=proj,
-        meta={"checkpoint": loc.checkpoint_path, "bev_range_m": loc.bev_range},
-    )
-    m.validate(f"map of {dataset_root}/{session}")
+        m.validate(f"map of {dataset_root}/{session}")
+    proj = st["proj"]
     log.info(
-        "map: %d frames of %s/%s (region %s), D=%d, BEVs %s, polar BEVs %s",
+        "map: %d frames of %s/%s (region %s), D=%d, BEVs %s, polar BEVs %s, index %s",
         N,
         dataset_root,
         session,
         region,
-        descriptors.shape[1],
+        fp["descriptor_dim"],
         f"{proj.dims} channels ({100 * proj.explained:.1f}% of the variance)" if proj else "not kept",
-        "stored" if store_polar else "not stored",
+        "stored" if st["polar"] else "not stored",
+        (index or IndexSpec()).kind,
     )
     return m, ds

@@ -1,4 +1,4 @@
-"""Relative yaw between two polar BEVs by phase correlation along sectors (DESIGN.md).
+"""Relative yaw between two polar BEVs by phase correlation along sectors (docs/design.md).
 
 Sign convention: entry k of :func:`phase_correlation` scores query[..., s] = reference[..., s + k],
 i.e. the query rig yawed by +k * 2 pi / S relative to the reference. (The paper's Eq. 10 omits the
@@ -13,6 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from bevpr.models.precision import as_fp32, fp32
+
 
 def phase_correlation(query: torch.Tensor, reference: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Phase correlation of polar BEVs (B, C, R, S) -> (B, S) real scores, peak 1 for an exact shift.
@@ -22,16 +24,33 @@ def phase_correlation(query: torch.Tensor, reference: torch.Tensor, eps: float =
     """
     if query.shape != reference.shape:
         raise ValueError(f"phase_correlation: shapes differ, {tuple(query.shape)} vs {tuple(reference.shape)}")
-    q = torch.fft.fft(query.float(), dim=-1)
-    r = torch.fft.fft(reference.float(), dim=-1)
-    cross = (torch.conj(q) * r).sum(dim=(1, 2))  # (B, S)
-    cross = cross / (cross.abs() + eps)
-    return torch.fft.ifft(cross, dim=-1).real
+    with fp32(query.device):  # fp32 whatever the model's precision (the yaw's softmax too)
+        S = query.shape[-1]
+        # real input: the half spectrum (rfft) carries everything; irfft restores the S real scores
+        q = torch.fft.rfft(as_fp32(query), dim=-1)
+        r = torch.fft.rfft(as_fp32(reference), dim=-1)
+        cross = (torch.conj(q) * r).sum(dim=(1, 2))  # (B, S // 2 + 1)
+        cross = cross / (cross.abs() + eps)
+        return torch.fft.irfft(cross, n=S, dim=-1)
 
 
-def _signed_bins(k: torch.Tensor, num_sectors: int) -> torch.Tensor:
-    """Bin indices in [0, S) -> signed shifts in (-S/2, S/2]."""
-    return torch.where(k > num_sectors / 2, k - num_sectors, k)
+def phase_correlation_pairs(
+    polar: torch.Tensor, query: torch.Tensor, reference: torch.Tensor, eps: float = 1e-8
+) -> torch.Tensor:
+    """:func:`phase_correlation` of pairs (polar[query[k]], polar[reference[k]]) of one batch, (K, S).
+
+    Same result as ``phase_correlation(polar[query], polar[reference])``, but the sector spectrum of
+    each BEV is computed once and the pairs index the (half-size) spectra: a training batch of
+    positives pairs every BEV with another, so this halves the FFTs and drops two full-size gathers
+    (and their scatter in backward).
+    """
+    with fp32(polar.device):
+        S = polar.shape[-1]
+        spec = torch.fft.rfft(as_fp32(polar), dim=-1)  # (B, C, R, S // 2 + 1)
+        q = spec if torch.equal(query, torch.arange(len(polar), device=query.device)) else spec[query]
+        cross = (torch.conj(q) * spec[reference]).sum(dim=(1, 2))
+        cross = cross / (cross.abs() + eps)
+        return torch.fft.irfft(cross, n=S, dim=-1)
 
 
 def estimate_yaw(query: torch.Tensor, reference: torch.Tensor, refine: bool = True) -> torch.Tensor:
@@ -74,8 +93,12 @@ class YawHead(nn.Module):
         self.temperature = nn.Parameter(torch.tensor(float(init_temperature)))
 
     def forward(self, query_polar: torch.Tensor, reference_polar: torch.Tensor) -> torch.Tensor:
-        """(B, C, R, S) x 2 -> logits (B, S)."""
-        return self.temperature * phase_correlation(query_polar, reference_polar)
+        """(B, C, R, S) x 2 -> logits (B, S), fp32."""
+        return self.temperature.float() * phase_correlation(query_polar, reference_polar)
+
+    def pair_logits(self, polar: torch.Tensor, query: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """Logits (K, S) of pairs of one batch of polar BEVs (B, C, R, S): see :func:`phase_correlation_pairs`."""
+        return self.temperature.float() * phase_correlation_pairs(polar, query, reference)
 
     def loss(
         self, query_polar: torch.Tensor, reference_polar: torch.Tensor, relative_yaw: torch.Tensor

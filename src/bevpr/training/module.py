@@ -7,7 +7,6 @@ carries it and ``PlaceRecognitionModule.load_from_checkpoint(path)`` rebuilds th
 
 from __future__ import annotations
 
-import math
 import random
 
 import lightning as L
@@ -17,6 +16,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from bevpr.data import keys
+from bevpr.geometry.transforms import wrap_angle
+from bevpr.models.precision import as_fp32, fp32, resolve_config_precision
 from bevpr.training.losses import triplet_margin_loss, yaw_cross_entropy
 from bevpr.training.mining import batch_hard, pair_masks
 
@@ -32,21 +33,20 @@ def pairwise_l2(x: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
     return d2.clamp_min(eps).sqrt()
 
 
-def wrap_to_pi(a: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
-
-
 class PlaceRecognitionModule(L.LightningModule):
     """Args:
     cfg: the composed train config (dict or DictConfig): groups backbone/encoder/aggregator/fusion/
-        lidar, node model, loss {margin, yaw_weight, positive_radius, negative_radius}, optimizer
-        (``_partial_`` target), scheduler (``_partial_`` target + ``interval``, or null).
+        lidar, node model, loss {margin, yaw_weight, positive_radius, negative_radius}, optimizer (a
+        ``_target_`` such as ``torch.optim.Adam``, instantiated with ``params``), scheduler (a ``_target_``
+        instantiated with ``optimizer``, plus ``interval``: epoch | step; or null).
     """
 
     def __init__(self, cfg: dict | DictConfig):
         super().__init__()
         if isinstance(cfg, DictConfig):
             cfg = OmegaConf.to_container(cfg, resolve=True)
+        if cfg.get("precision") == "auto":  # recorded resolved: the checkpoint names the numerics it was trained in
+            resolve_config_precision(cfg)
         self.save_hyperparameters({"cfg": cfg})
         from bevpr.models.build import build_place_model
 
@@ -64,7 +64,12 @@ class PlaceRecognitionModule(L.LightningModule):
         return self.model(batch)
 
     def compute_loss(self, batch: dict, out: dict) -> dict[str, torch.Tensor]:
-        desc = out["descriptor"]
+        """Mining, triplet and yaw losses, always in fp32 with autocast off (whatever ``precision``)."""
+        with fp32(out["descriptor"].device):
+            return self._compute_loss(batch, out)
+
+    def _compute_loss(self, batch: dict, out: dict) -> dict[str, torch.Tensor]:
+        desc = as_fp32(out["descriptor"])
         dist = pairwise_l2(desc)
         pos, neg = pair_masks(batch[keys.POSITION], self.positive_radius, self.negative_radius)
         mined = batch_hard(dist, pos, neg)
@@ -80,9 +85,8 @@ class PlaceRecognitionModule(L.LightningModule):
             if has_pos.any():
                 a = torch.nonzero(has_pos).squeeze(1)
                 p = mined.positive[a]
-                polar = out["polar_bev"]
-                rel = wrap_to_pi(batch[keys.YAW][a] - batch[keys.YAW][p])  # query (anchor) vs reference
-                logits = head(polar[a], polar[p])
+                rel = wrap_angle(batch[keys.YAW][a] - batch[keys.YAW][p])  # query (anchor) vs reference
+                logits = head.pair_logits(out["polar_bev"], a, p)  # = head(polar[a], polar[p]), one FFT per BEV
                 from bevpr.models.yaw import yaw_bins
 
                 yaw_loss = yaw_cross_entropy(logits, yaw_bins(rel, logits.shape[-1]))

@@ -1,6 +1,6 @@
 """Helpers shared by the BEV encoders: grids of 3D points and per-view gathering of visible points.
 
-Grid conventions (DESIGN.md): Cartesian BEV (B, C, X, Y), row i grows with +x (forward), column j
+Grid conventions (docs/design.md): Cartesian BEV (B, C, X, Y), row i grows with +x (forward), column j
 with +y (left), cell centres at -r + (i + 0.5) * 2r / X; heights (body frame, metres) are the
 centres of ``num_heights`` equal slices of ``z_range``. A BEV cell (i, j) is query / pillar index
 q = i * Y + j; a voxel (h, i, j) is index h * X * Y + q.
@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from bevpr.data import keys
 from bevpr.geometry.camera import project_points
 from bevpr.geometry.polar import cartesian_cell_centres
+from bevpr.models.precision import fp32
 
 PROJECT_CHUNK = 1 << 18  # (view, point) pairs projected at once; bounds temporary memory only
 
@@ -60,8 +61,16 @@ def project_to_views(
     """Project (N, 3) body points into every view; mask by ``image_valid``.
 
     Returns uv (B, V, N, 2) pixels of the images as given, and valid (B, V, N) bool: in front of the
-    camera (depth > eps), inside the image and the view present.
+    camera (depth > eps), inside the image and the view present. Always at least fp32, autocast off
+    (a bf16 projection would move a point by up to a few pixels); ``dtype`` may raise it to fp64.
     """
+    if dtype not in (torch.float32, torch.float64):
+        dtype = torch.float32
+    with fp32(points.device):
+        return _project_to_views(points, batch, image_hw, dtype)
+
+
+def _project_to_views(points, batch, image_hw, dtype):
     K = batch[keys.INTRINSICS].to(dtype)
     T = batch[keys.T_BODY_CAM].to(dtype)
     points = points.to(dtype)
