@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import hashlib
 import io
 import json
@@ -41,6 +42,7 @@ from bevpr.evaluation.statistics import mcnemar_exact, wilson_interval
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.inference import Localizer
 from bevpr.inference.bev_projection import BEVProjection
+from bevpr.inference.calibration import fit_translation_gain
 from bevpr.inference.confidence import ConfidenceModel
 from bevpr.inference.map import LocalizationMap
 from bevpr.inference.sequence import SequenceConfig, apply_choice, filter_sequence
@@ -138,6 +140,55 @@ def summarize_variant(results, ds, m, radius=2.0, max_head=5.0):
     }
 
 
+def render_markdown(out: dict) -> str:
+    """The results table (test region of the query session; settings chosen on val)."""
+
+    def pct(c):
+        return f"{100 * c['share']:.1f}% ({c['k']}/{c['n']}, 95% CI {100 * c['ci95'][0]:.1f}-{100 * c['ci95'][1]:.1f})"
+
+    t = out["timings_cpu_ms_per_query"]
+    lines = [
+        "# Localization results",
+        "",
+        f"Command: `{out['command']}` (commit {out['commit']}). Checkpoint `{out['checkpoint']}` (epoch "
+        f"{out['checkpoint_epoch']}, sha1 {out['checkpoint_sha1']}); world `{out['world']}`. Map: every frame of "
+        f"`{out['map']['session']}` ({out['map']['frames']} frames, BEVs {out['map']['bev_dims']} PCA channels = "
+        f"{out['map']['bev_kb_per_place']:.0f} KB a place, {100 * out['map']['bev_explained_variance']:.1f}% of the "
+        "variance). Queries: the `query` session's test region; every setting chosen on its val region. "
+        f"Load average at the start {out['load_average_start'][0]:.1f} (2 shared cores), {out['threads']} torch thread(s).",
+        "",
+        "| variant (test) | R@1 (2 m) | median position error, correct retrievals | median heading error, correct | within 2 m and 5 deg | share at 90 / 95 / 99% precision |",
+        "|---|---|---|---|---|---|",
+    ]
+    for v, d in out["variants"].items():
+        x = d["test"]
+        c = x["correct_retrieval"]
+        sp = x.get("confidence", {}).get("share_within_2m_5deg_at_precision")
+        spt = " / ".join(f"{100 * sp[k]['share']:.1f}%" for k in ("0.9", "0.95", "0.99")) if sp else "-"
+        lines.append(
+            f"| {v} | {pct(x['R@1_chosen_frame_within_2m'])} | {c['median_position_error_m']:.3f} m | "
+            f"{c['median_heading_error_deg']:.2f} deg | {pct(x['within_2m_5deg'])} | {spt} |"
+        )
+    lines += [
+        "",
+        f"Descriptor R@1 of the top-1 (no re-ranking): {pct(out['variants']['pose']['test']['R@1_descriptor_top1_within_2m'])}.",
+        "",
+        f"CPU time per query (one thread, measured interleaved in one process): descriptor {t['descriptor']:.1f} ms, "
+        f"retrieval {t['retrieval']:.3f} ms, pose (top-{out.get('top_k', 5)}) {t['pose']:.2f} ms = "
+        f"{100 * t['pose_share_of_descriptor']:.1f}% of the descriptor time.",
+        "",
+        "Paired tests on the same test queries (exact McNemar): "
+        + "; ".join(
+            f"{k}: {v['a_only']} vs {v['b_only']} queries, p = {v['p']:.2g}"
+            for k, v in out["paired_tests_test"].items()
+        ),
+        "",
+        f"Settings chosen on val: `{json.dumps(out['tuned_on_val'])}`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
@@ -147,7 +198,11 @@ def main(argv=None) -> None:
     ap.add_argument("--top-k", type=int, default=5)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default="experiments/localization_results.json")
+    ap.add_argument("--render-only", action="store_true", help="rewrite the .md from an existing --out json")
     a = ap.parse_args(argv)
+    if a.render_only:
+        Path(a.out).with_suffix(".md").write_text(render_markdown(json.loads(Path(a.out).read_text())))
+        return
     torch.set_num_threads(a.threads)
     torch.set_grad_enabled(False)
     loc = Localizer.from_checkpoint(a.checkpoint)
@@ -197,7 +252,6 @@ def main(argv=None) -> None:
             "bev_kb_per_place": loc.map.bev[0].nbytes / 1024,
         },
         "pose_config": vars(loc._pose_cfg),
-        "sequence_config": vars(seq_cfg),
         "threads": a.threads,
         "load_average_start": os.getloadavg(),
         "variants": {},
@@ -211,31 +265,35 @@ def main(argv=None) -> None:
             s["cpu_ms_per_query"] = {"descriptor": 1e3 * desc_cpu, "retrieval_and_pose": 1e3 * cpu}
             per[(region, v)] = (res, ds, s)
     # fusion and HMM settings: chosen on val only, then applied to both regions
+    # translation gain: least squares on val's correctly retrieved queries (the map frame's axes)
     vres, vds = per[("val", "pose_rerank")][:2]
-    fuse = tune(
-        vres,
-        vds,
-        loc.map,
-        [(0.0, 0.0)] + [(r, b) for r in (1.5, 3.0) for b in (20.0, 50.0, 100.0)],
-        lambda g: {"fuse": g},
-    )
+    gain = fit_translation_gain(vres, vds.split.xy, loc.map.positions, loc.map.yaws)
+    base = loc._pose_cfg
+    loc._pose_cfg = dataclasses.replace(base, translation_gain=gain)
+    for region in ("val", "test"):
+        ds, desc, bev, desc_cpu = queries[region]
+        res, cpu = evaluate(loc, ds, desc, bev, a.top_k, "pose_rerank", seq_cfg)
+        per[(region, "pose_rerank_gain")] = (res, ds, summarize_variant(res, ds, loc.map))
+    loc._pose_cfg = base
+    fuse_grid = [(0.0, 0.0)] + [(r, b) for r in (1.5, 3.0) for b in (20.0, 50.0, 100.0)]
     hmm_grid = [
         SequenceConfig(window=w, motion_sigma_m=sg, peak_weight=pw)
         for w in (3, 5)
         for sg in (2.0, 5.0)
         for pw in (10.0, 30.0, 100.0)
     ]
-    seq_cfg = tune(vres, vds, loc.map, hmm_grid, lambda g: {"seq_cfg": g, "fuse": fuse})
-    out["tuned_on_val"] = {"fuse_radius_m_beta": fuse, "sequence": vars(seq_cfg)}
-    out["sequence_config"] = vars(seq_cfg)
-    for region in ("val", "test"):
-        res, ds, _ = per[(region, "pose_rerank")]
-        for v, kw in (
-            ("pose_rerank_fused", {"fuse": fuse}),
-            ("pose_rerank_fused_hmm", {"fuse": fuse, "seq_cfg": seq_cfg}),
-        ):
-            r2 = post_process(res, ds, loc.map, **kw)
-            per[(region, v)] = (r2, ds, summarize_variant(r2, ds, loc.map))
+    tuned = {"translation_gain": gain}
+    for base_v in ("pose_rerank", "pose_rerank_gain"):
+        vres, vds = per[("val", base_v)][:2]
+        fuse = tune(vres, vds, loc.map, fuse_grid, lambda g: {"fuse": g})
+        seq = tune(vres, vds, loc.map, hmm_grid, lambda g, f=fuse: {"seq_cfg": g, "fuse": f})
+        tuned[base_v] = {"fuse_radius_m_beta": fuse, "sequence": vars(seq)}
+        for region in ("val", "test"):
+            res, ds, _ = per[(region, base_v)]
+            for v, kw in ((f"{base_v}_fused", {"fuse": fuse}), (f"{base_v}_fused_hmm", {"fuse": fuse, "seq_cfg": seq})):
+                r2 = post_process(res, ds, loc.map, **kw)
+                per[(region, v)] = (r2, ds, summarize_variant(r2, ds, loc.map))
+    out["tuned_on_val"] = tuned
     # timings: retrieval alone vs retrieval + pose, interleaved, on the test queries
     ds, desc, bev, desc_cpu = queries["test"]
     tr = [evaluate(loc, ds, desc, bev, a.top_k, "retrieval", seq_cfg)[1] for _ in range(2)]
@@ -250,7 +308,17 @@ def main(argv=None) -> None:
         "pose": 1e3 * (pose_cpu - retrieval_cpu),
         "pose_share_of_descriptor": (pose_cpu - retrieval_cpu) / desc_cpu,
     }
-    for v in ("retrieval", "pose", "pose_rerank", "pose_rerank_fused", "pose_rerank_fused_hmm"):
+    variants = (
+        "retrieval",
+        "pose",
+        "pose_rerank",
+        "pose_rerank_fused",
+        "pose_rerank_fused_hmm",
+        "pose_rerank_gain",
+        "pose_rerank_gain_fused",
+        "pose_rerank_gain_fused_hmm",
+    )
+    for v in variants:
         val_res, _, _ = per[("val", v)]
         res, ds, s = per[("test", v)]
         if v != "retrieval":
@@ -272,13 +340,18 @@ def main(argv=None) -> None:
     out["paired_tests_test"] = {
         "rerank_vs_top1_R@1": mcnemar_exact(b_ok, a_ok),
         "hmm_vs_rerank_R@1": mcnemar_exact(c_ok, b_ok),
-        "fused_vs_single_within_2m_5deg": mcnemar_exact(
+        "hmm_vs_no_hmm_within_2m_5deg": mcnemar_exact(
+            per[("test", "pose_rerank_fused_hmm")][2]["_ok"], per[("test", "pose_rerank_fused")][2]["_ok"]
+        ),
+        "fused_vs_rerank_within_2m_5deg": mcnemar_exact(
             per[("test", "pose_rerank_fused")][2]["_ok"], per[("test", "pose_rerank")][2]["_ok"]
         ),
     }
     out["load_average_end"] = os.getloadavg()
     out["wall_s"] = time.time() - t0
+    out["top_k"] = a.top_k
     Path(a.out).write_text(json.dumps(out, indent=1, default=float))
+    Path(a.out).with_suffix(".md").write_text(render_markdown(json.loads(Path(a.out).read_text())))
     print(json.dumps({k: out[k] for k in ("timings_cpu_ms_per_query", "paired_tests_test")}, indent=1, default=float))
     for v, d in out["variants"].items():
         t = d["test"]

@@ -25,9 +25,9 @@ from bevpr.inference.errors import LocalizeError
 class SequenceConfig:
     """The ``sequence`` group of ``conf/localize.yaml`` (``sequence=hmm``)."""
 
-    window: int = 5
-    motion_sigma_m: float = 3.0
-    peak_weight: float = 10.0
+    window: int = 3
+    motion_sigma_m: float = 2.0
+    peak_weight: float = 100.0
     distance_weight: float = 0.0
     floor: float = 0.05
     max_gap_s: float = 2.0
@@ -77,6 +77,8 @@ def apply_choice(
         r.db_yaw = float(map_yaws[int(r.db_indices[j])])
         r.position = (float(c["x"][j]), float(c["y"][j]))
         if fuse is not None and fuse[0] > 0:
-            fx, fy = fuse_candidates(c["x"][None], c["y"][None], c["peak"][None], np.array([j]), *fuse)
-            r.position = (float(fx[0]), float(fy[0]))
+            fx, fy, fyaw = fuse_candidates(
+                c["x"][None], c["y"][None], c["yaw"][None], c["peak"][None], np.array([j]), *fuse
+            )
+            r.position, r.heading = (float(fx[0]), float(fy[0])), float(fyaw[0])
         r.heading, r.relative_yaw = float(c["yaw"][j]), float(c["relative_yaw"][j])
