@@ -5,7 +5,7 @@ Python API (no Lightning, no training data needed)::
     from bevpr.inference import Localizer
     loc = Localizer.from_checkpoint("outputs/train/.../checkpoints/best.ckpt")   # or the run folder
     loc.build_map(dataset_root, "db", region="test")      # embeds the database session
-    loc.save_map("maps/db_test")                          # maps/db_test/{map.npz,map.json}
+    loc.save_map("maps/db_test")                          # maps/db_test/map.json (+ index, places, BEVs)
     results = loc.localize(batch)                         # a sample or a batch (batch keys, docs/design.md)
     results[0].position, results[0].heading               # map position (x, y) m; heading rad
 
