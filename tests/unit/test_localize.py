@@ -267,7 +267,9 @@ def test_errors_and_summary_by_hand():
     assert s["median_heading_error_deg"] == pytest.approx(12.5)
 
 
-def test_cli_config_writes_csv_and_reuses_the_map(ckpt, world, tmp_path, capsys):
+def test_cli_config_writes_outputs_and_reuses_the_map(ckpt, world, tmp_path, capsys):
+    import json
+
     over = [
         f"checkpoint={ckpt}",
         f"map.root={world}",
@@ -278,19 +280,41 @@ def test_cli_config_writes_csv_and_reuses_the_map(ckpt, world, tmp_path, capsys)
         f"map.path={tmp_path / 'map'}",
         f"output_dir={tmp_path / 'out'}",
         "top_k=3",
+        "confidence.calibrate_region=val",
     ]
     with initialize_config_dir(CONF, version_base="1.3"):
         cfg = compose("localize", overrides=over)
-    s1 = run_localization(cfg)
+        cfg_hmm = compose("localize", overrides=[*over, "sequence=hmm", f"output_dir={tmp_path / 'hmm'}"])
+    try:
+        s1 = run_localization(cfg)
+    except LocalizeError as e:  # a random-weight model on a tiny world may localize every val query or none
+        assert "both successes and failures" in str(e)
+        with initialize_config_dir(CONF, version_base="1.3"):
+            cfg = compose("localize", overrides=over[:-1])
+            cfg_hmm = compose("localize", overrides=[*over[:-1], "sequence=hmm", f"output_dir={tmp_path / 'hmm'}"])
+        s1 = run_localization(cfg)
     out = capsys.readouterr().out
     assert "median position error" in out and "within 2m" in out
     rows = (tmp_path / "out" / "localize.csv").read_text().splitlines()
     assert rows[0].startswith("query_id,session,frame_id,timestamp_us,gt_x,gt_y,gt_yaw_deg,top_k_db_frame_ids")
+    assert "confidence" in rows[0] and "pose_ms" in rows[0]
     assert len(rows) == 1 + s1["queries"] and s1["queries"] >= 6
     assert not s1["map_reused"] and (tmp_path / "map" / "map.json").is_file()
+    js = json.loads((tmp_path / "out" / "localize.json").read_text())
+    q0 = js["queries"][0]
+    assert len(js["queries"]) == s1["queries"] and len(q0["top_k"]) == 3 and "peak" in q0["top_k"][0]
+    assert set(q0["timings_ms"]) == {"descriptor", "retrieval", "pose"} and q0["timings_ms"]["pose"] > 0
+    assert (tmp_path / "out" / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    if "confidence" in s1:
+        assert (tmp_path / "out" / "precision_recall.csv").is_file() and (
+            tmp_path / "out" / "confidence.json"
+        ).is_file()
+        assert 0.0 <= q0["confidence"] <= 1.0 and set(s1["confidence"]["share_at_precision"]) == {"0.9", "0.95", "0.99"}
     s2 = run_localization(cfg)
     assert s2["map_reused"] and s2["median_position_error_m"] == s1["median_position_error_m"]
     assert 0.0 <= s1["share_within_2m"] <= 1.0 and np.isfinite(s1["median_heading_error_deg"])
+    s3 = run_localization(cfg_hmm)
+    assert s3["sequence"]["window"] == 3 and s3["queries"] == s1["queries"]
 
 
 @pytest.mark.parametrize(
@@ -409,15 +433,39 @@ def test_bad_query_input_and_maps_are_refused_by_name(loc, tmp_path):
         descriptors=m.descriptors[:0], positions=m.positions[:0], yaws=m.yaws[:0], frame_ids=m.frame_ids[:0],
         frames=m.frames[:0], session="db", region="test", dataset_root=m.dataset_root, fingerprint=m.fingerprint,
     )  # fmt: skip
-    empty.save(tmp_path / "empty")
-    with pytest.raises(LocalizeError, match=r"empty.map\.npz: the map is empty \(0 frames\)"):
-        loc.load_map(tmp_path / "empty")
+    with pytest.raises(LocalizeError, match=r"empty: the map is empty \(0 frames\)"):
+        empty.save(tmp_path / "empty")  # refused before anything is written
+    assert not (tmp_path / "empty" / "map.json").exists()
     bad = LocalizationMap(**{**{k: getattr(m, k) for k in ("positions", "yaws", "frame_ids", "frames", "session",
                              "region", "dataset_root", "fingerprint")}, "descriptors": m.descriptors.copy()})  # fmt: skip
     bad.descriptors[3, 0] = np.nan
-    bad.save(tmp_path / "nan")
-    with pytest.raises(
-        LocalizeError, match=r"nan.map\.npz: 'descriptors' has non-finite values in 1 rows \(first \[3\]\)"
-    ):
-        LocalizationMap.load(tmp_path / "nan")
+    with pytest.raises(LocalizeError, match=r"nan: 'descriptors' has non-finite values in 1 rows \(first \[3\]\)"):
+        bad.save(tmp_path / "nan")
+    assert not (tmp_path / "nan" / "map.json").exists()
     assert loc.map is m  # nothing replaced by a refused map
+
+
+def test_cli_on_an_own_rig_recording(ckpt, tmp_path):
+    """Another rig (two distorted 40x30 cameras, converted by bevpr.data.own_rig): the model localizes
+    the frames of one run in a map of another (same poses) with the same CLI."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from tests.fixtures.own_rig_raw import write_own_rig
+
+    from bevpr.data import own_rig
+
+    write_own_rig(tmp_path / "raw", sessions=("run1", "run2"), n_frames=3)
+    root = own_rig.convert_own_rig(tmp_path / "raw", tmp_path / "prepared", image_size=[24, 32], image_ext=".png")
+    over = [
+        f"checkpoint={ckpt}",
+        f"map.root={root}",
+        "map.session=run1",
+        "query.session=run2",
+        f"output_dir={tmp_path / 'out'}",
+        "top_k=2",
+    ]
+    with initialize_config_dir(CONF, version_base="1.3"):
+        s = run_localization(compose("localize", overrides=over))
+    assert s["queries"] == 3 and s["map_frames"] == 3 and np.isfinite(s["median_position_error_m"])
+    assert (tmp_path / "out" / "localize.json").is_file() and (tmp_path / "out" / "trajectory.png").is_file()

@@ -5,7 +5,7 @@ Python API (no Lightning, no training data needed)::
     from bevpr.inference import Localizer
     loc = Localizer.from_checkpoint("outputs/train/.../checkpoints/best.ckpt")   # or the run folder
     loc.build_map(dataset_root, "db", region="test")      # embeds the database session
-    loc.save_map("maps/db_test")                          # maps/db_test/{map.npz,map.json}
+    loc.save_map("maps/db_test")                          # maps/db_test/map.json (+ index, places, BEVs)
     results = loc.localize(batch)                         # a sample or a batch (batch keys, docs/design.md)
     results[0].position, results[0].heading               # map position (x, y) m; heading rad
 
@@ -287,7 +287,8 @@ class Localizer:
         qb = m.bev_projection.project(bev.float().cpu())
         ref = torch.from_numpy(np.ascontiguousarray(m.bev[rows])).float()
         rel = estimate_relative_pose(qb.repeat_interleave(k, 0), ref, self.bev_range, self.num_sectors, self.pose)
-        xy, yaw = compose_map_pose(m.positions[rows], m.yaws[rows], rel.yaw, rel.translation)
+        t = rel.translation * np.asarray(self.pose.translation_gain, np.float64)
+        xy, yaw = compose_map_pose(m.positions[rows], m.yaws[rows], rel.yaw, t)
         return {
             "x": xy[:, 0].reshape(B, k),
             "y": xy[:, 1].reshape(B, k),
@@ -323,8 +324,8 @@ class Localizer:
             if self.rerank:
                 rank = cand["peak"].argmax(axis=1)
             if self.pose.fuse_radius_m > 0:
-                fx, fy = fuse_candidates(
-                    cand["x"], cand["y"], cand["peak"], rank, self.pose.fuse_radius_m, self.pose.fuse_beta
+                fx, fy, fyaw = fuse_candidates(
+                    cand["x"], cand["y"], cand["yaw"], cand["peak"], rank, self.pose.fuse_radius_m, self.pose.fuse_beta
                 )
         elif polar_bev is not None and self.is_bev:
             ref = self._map_polar(idx[:, 0])
@@ -342,7 +343,7 @@ class Localizer:
                     (float(c["x"][r]), float(c["y"][r]))
                     if self.pose.fuse_radius_m <= 0
                     else (float(fx[b]), float(fy[b])),
-                    float(c["yaw"][r]),
+                    float(c["yaw"][r]) if self.pose.fuse_radius_m <= 0 else float(fyaw[b]),
                     float(c["relative_yaw"][r]),
                 )
             else:
