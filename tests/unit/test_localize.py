@@ -433,17 +433,19 @@ def test_bad_query_input_and_maps_are_refused_by_name(loc, tmp_path):
         descriptors=m.descriptors[:0], positions=m.positions[:0], yaws=m.yaws[:0], frame_ids=m.frame_ids[:0],
         frames=m.frames[:0], session="db", region="test", dataset_root=m.dataset_root, fingerprint=m.fingerprint,
     )  # fmt: skip
-    empty.save(tmp_path / "empty")
-    with pytest.raises(LocalizeError, match=r"empty.map\.npz: the map is empty \(0 frames\)"):
-        loc.load_map(tmp_path / "empty")
+    with pytest.raises(ValueError, match=r"empty: no descriptors"):  # refused before anything is written
+        empty.save(tmp_path / "empty")
+    assert not (tmp_path / "empty" / "map.json").exists()
+    with pytest.raises(LocalizeError, match=r"empty.*the map is empty \(0 frames\)"):
+        empty.validate(str(tmp_path / "empty"))
     bad = LocalizationMap(**{**{k: getattr(m, k) for k in ("positions", "yaws", "frame_ids", "frames", "session",
                              "region", "dataset_root", "fingerprint")}, "descriptors": m.descriptors.copy()})  # fmt: skip
     bad.descriptors[3, 0] = np.nan
-    bad.save(tmp_path / "nan")
-    with pytest.raises(
-        LocalizeError, match=r"nan.map\.npz: 'descriptors' has non-finite values in 1 rows \(first \[3\]\)"
-    ):
-        LocalizationMap.load(tmp_path / "nan")
+    with pytest.raises(ValueError, match=r"nan: row 3 is not finite"):
+        bad.save(tmp_path / "nan")
+    assert not (tmp_path / "nan" / "map.json").exists()
+    with pytest.raises(LocalizeError, match=r"'descriptors' has non-finite values in 1 rows \(first \[3\]\)"):
+        bad.validate("map nan")
     assert loc.map is m  # nothing replaced by a refused map
 
 
@@ -453,9 +455,8 @@ def test_cli_on_an_own_rig_recording(ckpt, tmp_path):
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-    from tests.fixtures.own_rig_raw import write_own_rig
-
     from bevpr.data import own_rig
+    from tests.fixtures.own_rig_raw import write_own_rig
 
     write_own_rig(tmp_path / "raw", sessions=("run1", "run2"), n_frames=3)
     root = own_rig.convert_own_rig(tmp_path / "raw", tmp_path / "prepared", image_size=[24, 32], image_ext=".png")
