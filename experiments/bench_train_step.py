@@ -99,6 +99,18 @@ class StageClock:
             if m is not None:
                 m.register_forward_pre_hook(lambda *_, n=name: self._start(n))
                 m.register_forward_hook(lambda *_, n=name: self._stop(n))
+        head = getattr(model, "yaw_head", None)
+        if head is not None and hasattr(head, "pair_logits"):  # the training path calls this, not forward
+            inner = head.pair_logits
+
+            def timed(*a, **k):
+                self._start("yaw_head")
+                try:
+                    return inner(*a, **k)
+                finally:
+                    self._stop("yaw_head")
+
+            head.pair_logits = timed
 
     def reset(self):
         self.wall.clear()

@@ -45,8 +45,15 @@ def train_step() -> str:
                      f"(process CPU time, median), then wall ms of the manual step and of a step inside Trainer.fit:\n")  # fmt: skip
         lines.append("| model/precision | data | " + " | ".join(STAGES) + " | step wall | Lightning step wall |")
         lines.append("|---" * (len(STAGES) + 4) + "|")
+        merged_yaw = all(r["cpu_s"]["yaw"] == 0 for r in doc["results"].values())
+        if merged_yaw:  # runs before the bench timed YawHead.pair_logits: mining holds mining + yaw
+            lines.append(
+                "(this run could not separate the yaw head: its `mining` column is mining + yaw, `yaw` is blank)\n"
+            )
         for key, r in doc["results"].items():
-            cells = [_ms(r["data_cpu_s"])] + [_ms(r["cpu_s"][s]) for s in STAGES]
+            cells = [_ms(r["data_cpu_s"])] + [
+                _ms(r["cpu_s"][s]) if not (merged_yaw and s == "yaw") else "" for s in STAGES
+            ]
             cells += [_ms(r["wall_s"]["step"]), _ms(r.get("lightning_step_s"))]
             lines.append(f"| {key} | " + " | ".join(cells) + " |")
         for mname, rr in doc.get("ratios", {}).items():
