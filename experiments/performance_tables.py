@@ -43,13 +43,13 @@ def train_step() -> str:
         lines.append(f"**{label}** ({doc.get('label', '')}; commit {doc['commit']}; {m['threads']} threads; load average "
                      f"{m['load_average_start'][0]:.1f} -> {m['load_average_end'][0]:.1f}). CPU ms per stage "
                      f"(process CPU time, median), then wall ms of the manual step and of a step inside Trainer.fit:\n")  # fmt: skip
-        lines.append("| model/precision | data | " + " | ".join(STAGES) + " | step wall | Lightning step wall |")
-        lines.append("|---" * (len(STAGES) + 4) + "|")
         merged_yaw = all(r["cpu_s"]["yaw"] == 0 for r in doc["results"].values())
         if merged_yaw:  # runs before the bench timed YawHead.pair_logits: mining holds mining + yaw
             lines.append(
                 "(this run could not separate the yaw head: its `mining` column is mining + yaw, `yaw` is blank)\n"
             )
+        lines.append("| model/precision | data | " + " | ".join(STAGES) + " | step wall | Lightning step wall |")
+        lines.append("|---" * (len(STAGES) + 4) + "|")
         for key, r in doc["results"].items():
             cells = [_ms(r["data_cpu_s"])] + [
                 _ms(r["cpu_s"][s]) if not (merged_yaw and s == "yaw") else "" for s in STAGES
