@@ -80,14 +80,16 @@ def bench_bev() -> str:
         return "(no experiments/results/bench_bev_precision.json)\n"
     m = doc["machine"]
     out = [f"default precision on this machine: {m.get('default_precision')} ({m.get('why', '')}); {m['threads']} "
-           f"threads; load average {m['load_average_start'][0]:.1f} -> {m.get('load_average_end', [0])[0]:.1f}\n",
-           "| setting | encoder/precision | features ms | BEV ms | aggregation ms | total ms | places/s | BEV peak MB |",
-           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+           f"threads; load average at start {m['load_average_start'][0]:.1f}"
+           + (f", at end {m['load_average_end'][0]:.1f}" if "load_average_end" in m else " (run stopped after the settings shown)")
+           + "\n",
+           "| setting | encoder/precision | features ms | BEV ms | aggregation ms | total ms | total CPU ms | places/s | BEV peak MB |",
+           "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, s in doc["settings"].items():
         for enc, r in s["results"].get("encoders", {}).items():
             peak = r.get("bev_peak_bytes")
             out.append(f"| {name} | {enc} | {_ms(r['image_features_s'])} | {_ms(r['bev_s'])} | "
-                       f"{1e3 * r['aggregation_s']:.1f} | {_ms(r['total_s'])} | {r.get('places_per_s', 0):.2f} | "
+                       f"{1e3 * r['aggregation_s']:.1f} | {_ms(r['total_s'])} | {_ms(r['cpu_s']['total'])} | {r.get('places_per_s', 0):.2f} | "
                        f"{'' if peak is None else f'{peak / 2**20:.1f}'} |")  # fmt: skip
     out.append("")
     for name, s in doc["settings"].items():
