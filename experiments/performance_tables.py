@@ -61,7 +61,9 @@ def train_step() -> str:
         lines.append("")
     b, a = _load("train_step_before.json"), _load("train_step_after.json")
     if a and b:
-        lines.append("after / before (CPU time of the manual step, same model and precision):\n")
+        lines.append(
+            "after / before (CPU time of the manual step, same model and precision; two separate processes at different load averages, not interleaved: indicative only):\n"
+        )
         for key in a["results"]:
             if key in b["results"]:
                 ra, rb = a["results"][key]["cpu_s"]["step"], b["results"][key]["cpu_s"]["step"]
