@@ -43,10 +43,17 @@ def train_step() -> str:
         lines.append(f"**{label}** ({doc.get('label', '')}; commit {doc['commit']}; {m['threads']} threads; load average "
                      f"{m['load_average_start'][0]:.1f} -> {m['load_average_end'][0]:.1f}). CPU ms per stage "
                      f"(process CPU time, median), then wall ms of the manual step and of a step inside Trainer.fit:\n")  # fmt: skip
+        merged_yaw = all(r["cpu_s"]["yaw"] == 0 for r in doc["results"].values())
+        if merged_yaw:  # runs before the bench timed YawHead.pair_logits: mining holds mining + yaw
+            lines.append(
+                "(this run could not separate the yaw head: its `mining` column is mining + yaw, `yaw` is blank)\n"
+            )
         lines.append("| model/precision | data | " + " | ".join(STAGES) + " | step wall | Lightning step wall |")
         lines.append("|---" * (len(STAGES) + 4) + "|")
         for key, r in doc["results"].items():
-            cells = [_ms(r["data_cpu_s"])] + [_ms(r["cpu_s"][s]) for s in STAGES]
+            cells = [_ms(r["data_cpu_s"])] + [
+                _ms(r["cpu_s"][s]) if not (merged_yaw and s == "yaw") else "" for s in STAGES
+            ]
             cells += [_ms(r["wall_s"]["step"]), _ms(r.get("lightning_step_s"))]
             lines.append(f"| {key} | " + " | ".join(cells) + " |")
         for mname, rr in doc.get("ratios", {}).items():
@@ -54,7 +61,9 @@ def train_step() -> str:
         lines.append("")
     b, a = _load("train_step_before.json"), _load("train_step_after.json")
     if a and b:
-        lines.append("after / before (CPU time of the manual step, same model and precision):\n")
+        lines.append(
+            "after / before (CPU time of the manual step, same model and precision; two separate processes at different load averages, not interleaved: indicative only):\n"
+        )
         for key in a["results"]:
             if key in b["results"]:
                 ra, rb = a["results"][key]["cpu_s"]["step"], b["results"][key]["cpu_s"]["step"]
@@ -73,14 +82,16 @@ def bench_bev() -> str:
         return "(no experiments/results/bench_bev_precision.json)\n"
     m = doc["machine"]
     out = [f"default precision on this machine: {m.get('default_precision')} ({m.get('why', '')}); {m['threads']} "
-           f"threads; load average {m['load_average_start'][0]:.1f} -> {m.get('load_average_end', [0])[0]:.1f}\n",
-           "| setting | encoder/precision | features ms | BEV ms | aggregation ms | total ms | places/s | BEV peak MB |",
-           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+           f"threads; load average at start {m['load_average_start'][0]:.1f}"
+           + (f", at end {m['load_average_end'][0]:.1f}" if "load_average_end" in m else " (run stopped after the settings shown)")
+           + "\n",
+           "| setting | encoder/precision | features ms | BEV ms | aggregation ms | total ms | total CPU ms | places/s | BEV peak MB |",
+           "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, s in doc["settings"].items():
         for enc, r in s["results"].get("encoders", {}).items():
             peak = r.get("bev_peak_bytes")
             out.append(f"| {name} | {enc} | {_ms(r['image_features_s'])} | {_ms(r['bev_s'])} | "
-                       f"{1e3 * r['aggregation_s']:.1f} | {_ms(r['total_s'])} | {r.get('places_per_s', 0):.2f} | "
+                       f"{1e3 * r['aggregation_s']:.1f} | {_ms(r['total_s'])} | {_ms(r['cpu_s']['total'])} | {r.get('places_per_s', 0):.2f} | "
                        f"{'' if peak is None else f'{peak / 2**20:.1f}'} |")  # fmt: skip
     out.append("")
     for name, s in doc["settings"].items():
