@@ -448,12 +448,8 @@ def test_bad_query_input_and_maps_are_refused_by_name(loc, tmp_path):
 def test_cli_on_an_own_rig_recording(ckpt, tmp_path):
     """Another rig (two distorted 40x30 cameras, converted by bevpr.data.own_rig): the model localizes
     the frames of one run in a map of another (same poses) with the same CLI."""
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-    from tests.fixtures.own_rig_raw import write_own_rig
-
     from bevpr.data import own_rig
+    from tests.fixtures.own_rig_raw import write_own_rig
 
     write_own_rig(tmp_path / "raw", sessions=("run1", "run2"), n_frames=3)
     root = own_rig.convert_own_rig(tmp_path / "raw", tmp_path / "prepared", image_size=[24, 32], image_ext=".png")

@@ -54,7 +54,8 @@ def test_auto_on_gpu_uses_bf16_where_supported(monkeypatch, bf16, expected):
 
 def test_trainer_gpu_config_resolves_to_bf16_mixed(monkeypatch):
     from hydra import compose, initialize_config_dir
-    from tests.unit.test_train_configs import CONF
+
+    from tests.fixtures.config import CONF
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: True)
