@@ -76,6 +76,7 @@ def test_localize_on_the_run_agrees_with_its_test_evaluation(default_run, tmp_pa
             "map.region=test",
             "query.session=query",
             "query.region=test",
+            "pose=none",  # retrieval only: the same heading as the test evaluation (db yaw + phase correlation)
             f"hydra.run.dir={loc}",
         ],
         capture_output=True,

@@ -39,6 +39,7 @@ def _cfg(data_root, out, *extra):
         f"paths.output_dir={out}",
         f"paths.root={out.parent}",
         "callbacks.recall.grid_queries=2",
+        "precision=32-true",  # pinned: the recall thresholds below were set on fp32 runs (bf16 has its own tests)
         *extra,
     )
 
