@@ -1,6 +1,7 @@
 """Run folders -> compare (refusals, McNemar per seed), seed aggregation, results tables, README regeneration."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -136,3 +137,29 @@ def test_table_cli_json_and_old_runs_skipped(tmp_path, capsys):
     assert "75.0 (30/40) [" in capsys.readouterr().out
     assert read_results(tmp_path / "t.json")["rows"][0]["metrics"]["R@1"]["k"] == 30
     assert main([str(tmp_path / "nothing")]) == 2 and "no such run folder" in capsys.readouterr().err
+
+
+def test_group_key_ignores_the_run_folder_repeated_in_the_resolved_config():
+    """Resolved configs repeat the run folder (checkpoint dirpath, logger save_dir, trainer root): seeds run in
+    their own folders must still group, while a real config difference must not."""
+    from bevpr.reporting.runs import Run, group_key
+
+    def cfg(seed, folder, encoder="deformable"):
+        return {
+            "seed": seed,
+            "encoder": {"_target_": encoder},
+            "paths": {"output_dir": folder},
+            "callbacks": {"checkpoint": {"dirpath": f"{folder}/checkpoints"}},
+            "logger": {"save_dir": folder},
+            "trainer": {"default_root_dir": folder},
+            "data": {"root": "/x", "note": "/runs/seed0-not-a-path-of-run-1"},
+        }
+
+    a = Run(Path("/runs/seed0"), cfg(0, "/runs/seed0"), 0, None)
+    b = Run(Path("/runs/seed1"), cfg(1, "/runs/seed1"), 1, None)
+    c = Run(Path("/runs/other"), cfg(0, "/runs/other", encoder="vanilla"), 0, None)
+    assert group_key(a) == group_key(b)
+    assert group_key(a) != group_key(c)
+    # a string that merely starts like the folder's name (no separator) is kept as it is
+    d = Run(Path("/runs/seed0"), {**cfg(0, "/runs/seed0"), "tag": "/runs/seed0x"}, 0, None)
+    assert "/runs/seed0x" in group_key(d)

@@ -79,9 +79,23 @@ def find_runs(root: Path, stage: str = "test", skip_unreadable: bool = False) ->
     return runs
 
 
+def _without_run_dir(node, run_dir: str):
+    """``node`` with every string naming the run folder (or a path inside it) rewritten to ``<run>``: the
+    resolved config repeats the folder in callbacks, logger and trainer, which must not split seed groups."""
+    if isinstance(node, dict):
+        return {k: _without_run_dir(v, run_dir) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_without_run_dir(v, run_dir) for v in node]
+    if isinstance(node, str) and run_dir and (node == run_dir or node.startswith(run_dir.rstrip("/") + "/")):
+        return "<run>" + node[len(run_dir.rstrip("/")) :]
+    return node
+
+
 def group_key(run: Run) -> str:
     """Canonical config of a run without what only tells seeds / folders apart."""
+    run_dir = str((run.config.get("paths") or {}).get("output_dir") or "")
     c = {k: v for k, v in run.config.items() if k not in IGNORED_FOR_GROUPING}
+    c = _without_run_dir(c, run_dir)
     if isinstance(c.get("datamodule"), dict):
         c["datamodule"] = {k: v for k, v in c["datamodule"].items() if k not in ("seed", "data")}
     if isinstance(c.get("data"), dict):
