@@ -6,15 +6,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
 
 import bevpr  # noqa: F401
+from tests.fixtures.config import CONF, REPO
 
-REPO = Path(__file__).resolve().parents[2]
-CONF = REPO / "conf"
 TINY_WORLD = [
     "data.world.size=tiny",
     "data.image_size=[16,32]",

@@ -120,8 +120,8 @@ def rank(
 def evaluate_scan_context(split, p: ScanContextParams = ScanContextParams(), **eval_kwargs) -> dict:
     """Per query session of an evaluation split, its :class:`~bevpr.evaluation.retrieval.SessionEval`."""
     from bevpr.evaluation.recall import one_percent_n
-    from bevpr.evaluation.retrieval import SessionEval, evaluate_retrieval
-    from bevpr.evaluation.split_eval import query_sessions
+    from bevpr.evaluation.retrieval import evaluate_retrieval
+    from bevpr.evaluation.split_eval import query_sessions, session_eval
 
     def contexts(idx):
         return np.stack(
@@ -146,17 +146,7 @@ def evaluate_scan_context(split, p: ScanContextParams = ScanContextParams(), **e
             ranking=(nn, dist),
             **eval_kwargs,
         )
-        out[name] = SessionEval(
-            session=name,
-            result=res,
-            query_id=np.array([split.frame_name(int(i)) for i in qs]),
-            frame_id=np.array([split.frame_id(int(i)) for i in qs], dtype=np.int64),
-            xy=np.asarray(split.xy[qs], dtype=np.float64),
-            yaw=np.asarray(split.yaw[qs], dtype=np.float64),
-            db_ids=db_ids,
-            query_index=qs,
-            db_index=db,
-        )
+        out[name] = session_eval(split, name, res, qs, db, db_ids)
     return out
 
 

@@ -91,15 +91,21 @@ def evaluate_split(
             )
         except ValueError as e:
             raise ValueError(f"{stage}, query session '{name}': {e}") from e
-        out[name] = SessionEval(
-            session=name,
-            result=res,
-            query_id=np.array([split.frame_name(int(i)) for i in qs]),
-            frame_id=np.array([split.frame_id(int(i)) for i in qs], dtype=np.int64),
-            xy=np.asarray(split.xy[qs], dtype=np.float64),
-            yaw=np.asarray(split.yaw[qs], dtype=np.float64),
-            db_ids=db_ids,
-            query_index=qs,
-            db_index=db,
-        )
+        out[name] = session_eval(split, name, res, qs, db, db_ids)
     return out
+
+
+def session_eval(split, name: str, result, qs: np.ndarray, db: np.ndarray, db_ids: np.ndarray) -> SessionEval:
+    """The :class:`SessionEval` of query session ``name``: ``result`` with the identities and poses of its
+    queries ``qs`` (split indices) against the database frames ``db`` (split indices, names ``db_ids``)."""
+    return SessionEval(
+        session=name,
+        result=result,
+        query_id=np.array([split.frame_name(int(i)) for i in qs]),
+        frame_id=np.array([split.frame_id(int(i)) for i in qs], dtype=np.int64),
+        xy=np.asarray(split.xy[qs], dtype=np.float64),
+        yaw=np.asarray(split.yaw[qs], dtype=np.float64),
+        db_ids=db_ids,
+        query_index=qs,
+        db_index=db,
+    )
