@@ -7,6 +7,7 @@ a half-written file. Readers check what they read and name the file in their err
 from __future__ import annotations
 
 import io
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -35,6 +36,18 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def read_json(path: str | os.PathLike, missing: str, error: type[Exception] = PlaceDatasetError):
+    """The parsed JSON of ``path``; ``error("<path>: <missing>")`` when the file is absent and
+    ``error("<path>: not valid JSON (...)")`` when it does not parse."""
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {missing}")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise error(f"{path}: not valid JSON ({e})") from e
 
 
 def encode_image(image: np.ndarray, ext: str) -> bytes:

@@ -34,6 +34,7 @@ from bevpr.data.files import (  # noqa: F401  (part of the format's API)
     atomic_write_text,
     encode_image,
     read_image,
+    read_json,
     read_scan,
     write_image,
     write_scan,
@@ -332,12 +333,7 @@ def write_dataset_manifest(root: str | os.PathLike, name: str, sessions: Sequenc
 
 def read_dataset_manifest(root: str | os.PathLike) -> dict:
     path = Path(root) / "dataset.json"
-    if not path.is_file():
-        raise PlaceDatasetError(f"{path}: dataset manifest is missing (is '{root}' a prepared place dataset?)")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise PlaceDatasetError(f"{path}: not valid JSON ({e})") from e
+    data = read_json(path, f"dataset manifest is missing (is '{root}' a prepared place dataset?)")
     for key in ("name", "sessions"):
         if key not in data:
             raise PlaceDatasetError(f"{path}: missing field '{key}'")

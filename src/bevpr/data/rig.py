@@ -6,13 +6,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from bevpr.data.files import read_json
 from bevpr.errors import PlaceDatasetError
 from bevpr.geometry.transforms import is_orthonormal
 
@@ -118,11 +118,5 @@ def calibration_from_json(data: dict, source: str = "calibration") -> RigCalibra
 
 
 def read_calibration(path: str | os.PathLike) -> RigCalibration:
-    path = Path(path)
-    if not path.is_file():
-        raise PlaceDatasetError(f"{path}: calibration file is missing")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise PlaceDatasetError(f"{path}: not valid JSON ({e})") from e
-    return calibration_from_json(data, str(path))
+    data = read_json(path, "calibration file is missing")
+    return calibration_from_json(data, str(Path(path)))

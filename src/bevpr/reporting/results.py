@@ -22,6 +22,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from bevpr.data.files import read_json
 from bevpr.reporting.run_files import atomic_write_text
 
 SCHEMA_VERSION = 1
@@ -79,12 +80,7 @@ def write_results(path: Path, doc: dict) -> Path:
 def read_results(path: Path) -> dict:
     """Read a results file; a clear error naming the file when it is missing or malformed."""
     path = Path(path)
-    if not path.is_file():
-        raise ResultsFileError(f"{path}: results file not found (write it with the command in its table's caption)")
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ResultsFileError(f"{path}: not valid JSON ({e})") from e
+    doc = read_json(path, "results file not found (write it with the command in its table's caption)", ResultsFileError)
     if not isinstance(doc, dict) or doc.get("bevpr_results") != SCHEMA_VERSION or not isinstance(doc.get("rows"), list):
         raise ResultsFileError(
             f"{path}: not a bevpr results file (expected 'bevpr_results': {SCHEMA_VERSION} and 'rows')"

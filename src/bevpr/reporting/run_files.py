@@ -17,14 +17,13 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from bevpr.data.files import atomic_write_text
 from bevpr.evaluation.retrieval import RetrievalResult, SessionEval, flat_metrics
 from bevpr.evaluation.statistics import place_blocks, recall_interval_row
 
@@ -49,20 +48,6 @@ INTERVAL_NOTE = (
     "intervals: 95%; 'block' = place-level bootstrap over {block:g} m map cells (queries ~1 m apart share "
     "positives), 'wilson' = Wilson score interval (queries treated as independent)"
 )
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write via a temporary file in the same folder and rename: never a half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def recall_keys(result: RetrievalResult) -> list[str]:
