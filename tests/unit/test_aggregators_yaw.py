@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.models.aggregators import DFTAggregator, DFTHead, GeMAggregator, GeMHead
@@ -112,3 +113,24 @@ def test_yaw_head_loss_prefers_true_bin_and_learns_temperature():
     assert loss_true < loss_wrong
     loss_true.backward()
     assert head.temperature.grad is not None and head.temperature.grad < 0  # sharper is better when right
+
+
+@pytest.mark.parametrize(("cin", "cout", "k"), [(40, 2, 3), (30, 1, 5)])
+def test_polar_conv_tap_sums_equal_the_padded_convolution(cin, cout, k):
+    """The narrowing PolarConv2d (GEMM + shifted tap sums) is the circular/zero padded convolution:
+    same output and same gradients (input, weight, bias)."""
+    from bevpr.models.layers import PolarConv2d
+
+    torch.manual_seed(0)
+    conv = PolarConv2d(cin, cout, k).double()
+    assert conv.tap_sums
+    x = torch.randn(2, cin, 7, 12, dtype=torch.float64, requires_grad=True)
+    ref_in = x.detach().clone().requires_grad_(True)
+    ref = F.conv2d(F.pad(ref_in, (k // 2, k // 2, 0, 0), mode="circular"), conv.weight, conv.bias, padding=(k // 2, 0))
+    out = conv(x)
+    torch.testing.assert_close(out, ref)
+    g = torch.randn_like(out)
+    grads = torch.autograd.grad(out, (x, conv.weight, conv.bias), g)
+    ref_grads = torch.autograd.grad(ref, (ref_in, conv.weight, conv.bias), g)
+    for a, b in zip(grads, ref_grads):
+        torch.testing.assert_close(a, b)

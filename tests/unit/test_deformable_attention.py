@@ -11,14 +11,16 @@ from bevpr.models.ops.deformable_attention import (
     multi_scale_deformable_attention,
     multi_scale_deformable_attention_embedding_bag,
     multi_scale_deformable_attention_grid_sample,
+    multi_scale_deformable_attention_matmul,
 )
 
 IMPLEMENTATIONS = [
     multi_scale_deformable_attention,
     multi_scale_deformable_attention_embedding_bag,
     multi_scale_deformable_attention_grid_sample,
+    multi_scale_deformable_attention_matmul,
 ]
-IDS = ["dispatch", "embedding_bag", "grid_sample"]
+IDS = ["dispatch", "embedding_bag", "grid_sample", "matmul"]
 
 SHAPES = [(6, 4), (3, 2)]  # mmcv's test fixture sizes
 
@@ -131,12 +133,29 @@ def test_implementations_agree_at_scale():
     value = torch.randn(3, 7 * 12 + 4 * 6, 4, 8, generator=g)
     loc = torch.rand(3, 50, 4, 2, 5, 2, generator=g) * 1.2 - 0.1
     w = torch.rand(3, 50, 4, 2, 5, generator=g)
-    torch.testing.assert_close(
-        multi_scale_deformable_attention_embedding_bag(value, shapes, loc, w),
-        multi_scale_deformable_attention_grid_sample(value, shapes, loc, w),
-        atol=1e-5,
-        rtol=1e-5,
-    )
+    ref = multi_scale_deformable_attention_grid_sample(value, shapes, loc, w)
+    for impl in (multi_scale_deformable_attention_embedding_bag, multi_scale_deformable_attention_matmul):
+        torch.testing.assert_close(impl(value, shapes, loc, w), ref, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize(("ch", "expected"), [(8, "matmul"), (2, "grid_sample")], ids=["small-map", "large-map"])
+def test_training_dispatch_uses_the_matmul_only_where_its_matrix_is_small(monkeypatch, ch, expected):
+    """keys = 108; levels x points x C_h = 2 x 5 x ch: matmul iff 108 <= 2 x that (ch 8: 160; ch 2: 40)."""
+    import bevpr.models.ops.deformable_attention as msda_module
+
+    called = []
+    for name in ("matmul", "grid_sample"):
+        impl = getattr(msda_module, f"multi_scale_deformable_attention_{name}")
+        monkeypatch.setattr(
+            msda_module, f"multi_scale_deformable_attention_{name}",
+            lambda *a, _impl=impl, _n=name: called.append(_n) or _impl(*a),
+        )  # fmt: skip
+    g = torch.Generator().manual_seed(8)
+    value = torch.randn(1, 7 * 12 + 4 * 6, 2, ch, generator=g, requires_grad=True)
+    loc = torch.rand(1, 6, 2, 2, 5, 2, generator=g)
+    w = torch.rand(1, 6, 2, 2, 5, generator=g)
+    msda_module.multi_scale_deformable_attention(value, [(7, 12), (4, 6)], loc, w)
+    assert called == [expected]
 
 
 def test_far_outside_locations_read_zero_with_zero_gradient():

@@ -8,7 +8,7 @@ coordinate is ``x * W - 0.5`` (pixel centres at integers) and taps outside the m
 attention weights are used as given (callers normalize them, usually a softmax per head jointly
 over levels x points). Runs on CPU; no compiled extension is needed.
 
-Two implementations with identical results:
+Three implementations with identical results (up to float summation order):
 - :func:`multi_scale_deformable_attention_embedding_bag`: each sampling point becomes its four
   bilinear taps, and one ``F.embedding_bag(mode="sum", per_sample_weights=...)`` per call gathers and
   sums the value rows of all taps of a (query, head) with weight = attention weight x bilinear
@@ -16,8 +16,15 @@ Two implementations with identical results:
   never formed: memory is O(queries x heads x levels x points x 4) indices and weights (int32/float),
   and on CPU it runs about twice as fast as the ``grid_sample`` formulation.
 - :func:`multi_scale_deformable_attention_grid_sample`: mmcv's ``grid_sample`` formulation.
-:func:`multi_scale_deformable_attention` (what the models call) picks the faster one: grid_sample when
-autograd records (its backward is faster on CPU), the embedding bag otherwise (inference).
+- :func:`multi_scale_deformable_attention_matmul`: the sampling as a dense matrix. Per (sample, head)
+  the bilinear taps x attention weights are scattered into a (queries x keys) matrix S, and the output
+  is one batched GEMM S @ V; its backward is two GEMMs and a gather. Memory is bs x heads x queries x
+  keys floats: it pays where feature maps are small (keys of the order of points x channels, e.g. a
+  12 x 24 or 14 x 24 map), which is the case of both the synthetic and the paper's NCLT setting.
+:func:`multi_scale_deformable_attention` (what the models call) picks the fastest measured on CPU
+(``experiments/bench_msda.py``): when autograd records, the matmul formulation where S is at most
+twice the grid_sample formulation's per-point sample tensor, else grid_sample; without autograd
+(inference) the embedding bag.
 """
 
 from __future__ import annotations
@@ -73,15 +80,20 @@ def multi_scale_deformable_attention(
     Returns:
         (bs, queries, heads * C_h).
 
-    Dispatch (same result): when autograd records (training), the ``grid_sample`` formulation,
-    whose backward is about 1.4x faster on CPU than the embedding bag's sort-based one; otherwise
-    (inference) the embedding-bag formulation, about 2x faster and without the per-point sample tensor.
-    Computed in fp32 with autocast off (the inputs are cast), also inside a bf16-mixed model.
+    Dispatch (same result): when autograd records (training), the matmul formulation where its
+    (queries x keys) matrix is at most twice the per-point sample tensor of the ``grid_sample``
+    formulation (keys <= 2 x levels x points x C_h), else ``grid_sample`` (its backward beats the
+    embedding bag's sort-based one); without autograd (inference) the embedding bag, which forms
+    neither tensor. Computed in fp32 with autocast off (the inputs are cast), also inside a bf16-mixed
+    model.
     """
     if torch.is_grad_enabled() and (
         value.requires_grad or sampling_locations.requires_grad or attention_weights.requires_grad
     ):
-        impl = multi_scale_deformable_attention_grid_sample
+        _, num_keys, _, ch = value.shape
+        levels, points = sampling_locations.shape[3:5]
+        use_matmul = num_keys <= 2 * levels * points * ch
+        impl = multi_scale_deformable_attention_matmul if use_matmul else multi_scale_deformable_attention_grid_sample
     else:
         impl = multi_scale_deformable_attention_embedding_bag
     with torch.autocast(value.device.type, enabled=False):  # sampling in fp32 whatever the model's precision
@@ -211,3 +223,54 @@ def multi_scale_deformable_attention_grid_sample(
     weights = attention_weights.transpose(1, 2).reshape(bs * heads, 1, nq, levels * points)
     out = (sampled * weights).sum(-1)  # (bs*heads, ch, nq)
     return out.view(bs, heads * ch, nq).transpose(1, 2).contiguous()
+
+
+def multi_scale_deformable_attention_matmul(
+    value: torch.Tensor,
+    spatial_shapes: torch.Tensor | list | tuple,
+    sampling_locations: torch.Tensor,
+    attention_weights: torch.Tensor,
+) -> torch.Tensor:
+    """:func:`multi_scale_deformable_attention` as a batched GEMM with a dense sampling matrix.
+
+    Args:
+        value: (bs, sum_l H_l * W_l, heads, C_h); levels concatenated in order, each flattened
+            row-major (index y * W_l + x).
+        spatial_shapes: (levels, 2) as (H_l, W_l); a long tensor or a list of pairs.
+        sampling_locations: (bs, queries, heads, levels, points, 2) as (x, y) in [0, 1].
+        attention_weights: (bs, queries, heads, levels, points), not normalized here.
+
+    Returns:
+        (bs, queries, heads * C_h). Each point's four bilinear taps (zero padding: a tap outside the
+        map gets weight 0, ``align_corners=False``) times its attention weight are summed into
+        S (bs, heads, queries, keys); the output is S @ value per (sample, head). Differentiable in
+        all three inputs (the backward is S^T @ grad, grad @ value^T gathered at the taps).
+    """
+    shapes = _check(value, spatial_shapes, sampling_locations, attention_weights)
+    bs, num_keys, heads, ch = value.shape
+    nq, levels, points = sampling_locations.shape[1], sampling_locations.shape[3], sampling_locations.shape[4]
+    hw = torch.tensor(shapes, device=value.device)  # (levels, 2) as (H, W)
+    wh = hw.flip(-1).to(sampling_locations.dtype)  # (levels, 2) as (W, H)
+    start = (torch.cumsum(hw[:, 0] * hw[:, 1], 0) - hw[:, 0] * hw[:, 1])[:, None]  # (levels, 1) first key
+    width = hw[:, 1:2]  # (levels, 1)
+    # (bs, heads, queries, levels, points, 2): the matrix rows are (sample, head, query)
+    pxy = (sampling_locations * wh[:, None, :] - 0.5).permute(0, 2, 1, 3, 4, 5)
+    xy0 = pxy.floor()
+    frac = pxy - xy0
+    xy0 = xy0.long()
+    tap = torch.tensor([[0, 0], [1, 0], [0, 1], [1, 1]], device=value.device)  # (4, 2) as (dx, dy)
+    xy = xy0.unsqueeze(-2) + tap  # (..., levels, points, 4, 2)
+    inside = ((xy >= 0) & (xy < hw.flip(-1)[:, None, None, :])).all(-1)  # (..., levels, points, 4)
+    xy = torch.minimum(xy.clamp(min=0), hw.flip(-1)[:, None, None, :] - 1)
+    key = start[:, :, None] + xy[..., 1] * width[:, :, None] + xy[..., 0]  # (..., levels, points, 4)
+    fx, fy = frac.unbind(-1)  # (..., levels, points)
+    wx = torch.stack([1.0 - fx, fx, 1.0 - fx, fx], -1)
+    wy = torch.stack([1.0 - fy, 1.0 - fy, fy, fy], -1)
+    attn = attention_weights.permute(0, 2, 1, 3, 4).unsqueeze(-1)  # (bs, heads, queries, levels, points, 1)
+    tap_weight = attn * wx * wy * inside
+    taps = levels * points * 4
+    S = tap_weight.new_zeros(bs, heads, nq, num_keys).scatter_add_(
+        -1, key.reshape(bs, heads, nq, taps), tap_weight.reshape(bs, heads, nq, taps)
+    )
+    out = torch.matmul(S, value.permute(0, 2, 1, 3))  # (bs, heads, queries, C_h)
+    return out.permute(0, 2, 1, 3).reshape(bs, nq, heads * ch)
