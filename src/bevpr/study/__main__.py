@@ -75,6 +75,10 @@ def main(argv: list[str] | None = None) -> int:
             total += new_left
             print(f"== {st.name}: {len(items)} runs, about {left:.0f} min left ({left / 60:.1f} h at {jobs} at a time)")
             print("\n".join(lines))
+            if any(it.kind == "evaluate" for it in items):
+                from bevpr.study.draws import plan_lines, render_plan
+
+                print("\n".join(plan_lines(render_plan(items))))
         if len(studies) > 1:
             print(f"== all: about {total:.0f} min ({total / 60:.1f} h) left, shared runs counted once")
         return 0
