@@ -31,9 +31,20 @@ fault_draws:
     sync100ms: {family: time_offset, level: 100, faults: {time_jitter_s: 0.1}}
 table: [test:query, "fault_d*:rot1deg", "fault_d*:rot2deg", "fault_d*:rot4deg", "fault_d*:trans10cm",
         "fault_d*:trans25cm", "fault_d*:trans50cm", "fault_d*:sync20ms", "fault_d*:sync50ms", "fault_d*:sync100ms"]
-comparisons:
-  - {a: deformable_rgb, b: vanilla_rgb, on: test:query}
+comparisons:        # R@1 of the two encoders at each fault level (the clean level: tab:vpr_result's RGB claim)
+  - {a: deformable_rgb, b: vanilla_rgb, on: test:query,
+     claim: {paper: "clean RGB, NCLT R@1 deformable 81.3 vs vanilla 74.5", expect: a}}
   - {a: deformable_rgb, b: vanilla_rgb, on: ["fault_d*:rot1deg", "fault_d*:rot2deg", "fault_d*:rot4deg",
                                             "fault_d*:trans10cm", "fault_d*:trans25cm", "fault_d*:trans50cm",
                                             "fault_d*:sync20ms", "fault_d*:sync50ms", "fault_d*:sync100ms"]}
+drops:              # the paper's claim proper: deformable loses less R@1 than vanilla from the clean to a faulty rig
+  - {a: deformable_rgb, b: vanilla_rgb, clean: test:query, on: ["fault_d*:rot1deg", "fault_d*:rot2deg",
+                                                               "fault_d*:rot4deg"],
+     claim: {paper: "Sec. III-B: deformable attention alleviates inaccurate calibration (rotation error; no number given)", expect: a}}
+  - {a: deformable_rgb, b: vanilla_rgb, clean: test:query, on: ["fault_d*:trans10cm", "fault_d*:trans25cm",
+                                                               "fault_d*:trans50cm"],
+     claim: {paper: "Sec. III-B: deformable attention alleviates inaccurate calibration (translation error; no number given)", expect: a}}
+  - {a: deformable_rgb, b: vanilla_rgb, clean: test:query, on: ["fault_d*:sync20ms", "fault_d*:sync50ms",
+                                                               "fault_d*:sync100ms"],
+     claim: {paper: "Sec. III-B: deformable attention alleviates synchronization error (no number given)", expect: a}}
 plot: faults

@@ -26,12 +26,19 @@ fault_draws:            # the evaluated query rigs, fully defined (whatever the 
     sync50ms: {family: time_offset, level: 50, faults: {time_jitter_s: 0.05}}
 table: [fault_d0:clean, fault_d0:rot2deg, fault_d0:sync50ms]
 comparisons:
-  - {a: deformable_rot2, b: vanilla_rot2, on: fault_d0:rot2deg}
-  - {a: deformable_sync50, b: vanilla_sync50, on: fault_d0:sync50ms}
-  - {a: vanilla_rot2, b: vanilla_rgb, on: fault_d0:rot2deg}
+  - {a: deformable_rot2, b: vanilla_rot2, on: fault_d0:rot2deg,
+     claim: {paper: "Oxford (imperfect calibration, in training too): RGB R@1 deformable 81.0 vs vanilla 79.0", expect: a}}
+  - {a: deformable_sync50, b: vanilla_sync50, on: fault_d0:sync50ms,
+     claim: {paper: "Sec. III-B: deformable attention alleviates synchronization error (no number given)", expect: a}}
+  - {a: vanilla_rot2, b: vanilla_rgb, on: fault_d0:rot2deg}       # does training on the faulty rig recover the loss?
   - {a: deformable_rot2, b: deformable_rgb, on: fault_d0:rot2deg}
   - {a: vanilla_sync50, b: vanilla_rgb, on: fault_d0:sync50ms}
   - {a: deformable_sync50, b: deformable_rgb, on: fault_d0:sync50ms}
-  - {a: deformable_rot2, b: deformable_rgb, on: fault_d0:clean}
+  - {a: deformable_rot2, b: deformable_rgb, on: fault_d0:clean}   # ... and at what cost on a clean rig
   - {a: vanilla_rot2, b: vanilla_rgb, on: fault_d0:clean}
+drops:              # trained on the faulty rig: loss from the clean rig to that faulty rig, deformable vs vanilla
+  - {a: deformable_rot2, b: vanilla_rot2, clean: fault_d0:clean, on: fault_d0:rot2deg,
+     claim: {paper: "Sec. III-B: deformable attention alleviates inaccurate calibration (no number given)", expect: a}}
+  - {a: deformable_sync50, b: vanilla_sync50, clean: fault_d0:clean, on: fault_d0:sync50ms,
+     claim: {paper: "Sec. III-B: deformable attention alleviates synchronization error (no number given)", expect: a}}
 plot: bars

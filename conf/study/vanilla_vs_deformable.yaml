@@ -14,9 +14,13 @@ arms:               # minutes: per run on 2 shared CPU cores (issue 11, old worl
   vanilla_fusion: {train: [+experiment=table2_vanilla_fusion], minutes: 19, cost: "measured (issue 11: fusion 16-19 min)"}
   deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "measured (issue 11: fusion 16-19 min)"}
 table: [test:query]
-comparisons:
-  - {a: deformable_rgb, b: vanilla_rgb}
-  - {a: deformable_fusion, b: vanilla_fusion}
-  - {a: deformable_fusion, b: deformable_rgb}
-  - {a: vanilla_fusion, b: vanilla_rgb}
+comparisons:        # claim: what the paper's tab:vpr_result reports (NCLT, R@1) and which side it finds better
+  - {a: deformable_rgb, b: vanilla_rgb,
+     claim: {paper: "RGB, NCLT R@1 deformable 81.3 vs vanilla 74.5 (+6.8; Oxford 81.0 vs 79.0)", expect: a}}
+  - {a: deformable_fusion, b: vanilla_fusion,
+     claim: {paper: "fusion, NCLT R@1 deformable 91.6 vs vanilla 92.8 (-1.2; Oxford 87.2 vs 86.7)", expect: none}}
+  - {a: deformable_fusion, b: deformable_rgb,
+     claim: {paper: "LiDAR fusion helps the deformable encoder: NCLT R@1 91.6 vs 81.3", expect: a}}
+  - {a: vanilla_fusion, b: vanilla_rgb,
+     claim: {paper: "LiDAR fusion helps the vanilla encoder: NCLT R@1 92.8 vs 74.5", expect: a}}
 plot: bars

@@ -3,7 +3,6 @@
 The train call is mocked (a fake executor writes the run folder a tested training leaves), so these tests run
 in about a second; tests at the end check that every committed study composes with Hydra (and on SLURM)."""
 
-import csv
 import importlib.util
 import json
 from pathlib import Path
@@ -11,42 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bevpr.reporting.run_files import QUERY_COLUMNS
 from bevpr.study.analysis import verdict
 from bevpr.study.report import write_report
 from bevpr.study.runner import budget_lines, command, run_all, run_status
 from bevpr.study.spec import STUDY_DIR, StudyError, expand_runs, list_studies, load_study
+from tests.fixtures.study_runs import write_run
 
 M = 40  # queries, each in its own 10 m place block
-
-
-def _write_run(run_dir: Path, seed: int, hits: np.ndarray, session: str = "query", x0: float = 0.0) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    with open(run_dir / "test_queries.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(QUERY_COLUMNS)
-        for i, h in enumerate(hits):
-            d = 0.5 if h else 30.0
-            w.writerow(
-                [
-                    f"{session}/{i}",
-                    session,
-                    i,
-                    x0 + 25.0 * i,
-                    0.0,
-                    0.0,
-                    "db/1;db/2;db/3;db/4;db/5",
-                    ";".join([f"{d:.3f}"] * 5),
-                    "0.1;0.2;0.3;0.4;0.5",
-                    int(h),
-                    1 if h else "",
-                    "1.0",
-                    1,
-                    "0.400",
-                ]
-            )
-    (run_dir / "config.yaml").write_text(f"seed: {seed}\ntrainer: {{precision: bf16-mixed}}\n")
-    (run_dir / "test_summary.json").write_text("{}")
 
 
 def _study(tmp_path: Path, a_hits: int, b_hits: int) -> Path:
@@ -77,7 +47,7 @@ class FakeTrain:
             (run_dir / "checkpoints" / "last.ckpt").write_bytes(b"")  # killed after an epoch
             return 1
         k = self.hits[arm]
-        _write_run(run_dir, 0, np.arange(M) < k)
+        write_run(run_dir, 0, np.arange(M) < k)
         return 0
 
 
@@ -177,12 +147,12 @@ def test_same_model_on_two_sessions_is_paired_by_frame_and_position(tmp_path):
     )
     study = load_study(p)
     train, ev = expand_runs(study, tmp_path / "runs")
-    _write_run(train.run_dir, 0, np.arange(M) < 30)
-    _write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg")
+    write_run(train.run_dir, 0, np.arange(M) < 30)
+    write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg")
     index = run_index([train, ev])
     r = compare_sides(study, index, Side("a", "test", "query"), Side("a", "fault_d*", "rot2deg"))
     assert r["mcnemar"][0]["a_only"] == 20 and r["bootstrap"]["diff"] == pytest.approx(20 / M)
-    _write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg", x0=3.0)  # same ids, other places
+    write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg", x0=3.0)  # same ids, other places
     with pytest.raises(QuerySetMismatch, match="lie elsewhere"):
         compare_sides(study, index, Side("a", "test", "query"), Side("a", "fault_d*", "rot2deg"))
 

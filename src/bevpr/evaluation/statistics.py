@@ -128,9 +128,10 @@ def paired_bootstrap(
     method independently, its seeds with replacement. Args: a_hits (Sa, M), b_hits (Sb, M) bool;
     blocks (M,). Returns ``{"diff", "low", "high", "p"}``: observed difference, percentile interval and
     the two-sided bootstrap p-value (twice the share of resampled differences on the far side of 0).
+    Real-valued rows work the same way (e.g. per-query recall changes in [-1, 1]: a difference in differences).
     """
-    a = np.atleast_2d(np.asarray(a_hits, dtype=bool))
-    b = np.atleast_2d(np.asarray(b_hits, dtype=bool))
+    a = np.atleast_2d(np.asarray(a_hits, dtype=np.float64))
+    b = np.atleast_2d(np.asarray(b_hits, dtype=np.float64))
     blocks = np.asarray(blocks).reshape(-1)
     if a.shape[1] != b.shape[1] or a.shape[1] != len(blocks):
         raise ValueError(

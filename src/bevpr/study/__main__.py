@@ -88,13 +88,14 @@ def main(argv: list[str] | None = None) -> int:
         if not args.report_only:
             counts = run_all(items, args.launcher, jobs, keep_going=not args.stop_on_failure)
             failed += counts["failed"] + counts["blocked"]
+        from bevpr.study.conclusions import fmt_p
         from bevpr.study.report import write_report
 
         doc = write_report(st, items, args.results, cmd)
-        for c in doc["comparisons"]:
+        for c in [*doc["comparisons"], *doc["drops"]]:
             if "verdict" in c:
                 print(
-                    f"{st.name}: {c['verdict']} (R@1 {100 * c['bootstrap']['diff']:+.1f} points, p Holm {c['p_holm']:.3g})"
+                    f"{st.name}: {c['verdict']} (R@1 {100 * c['bootstrap']['diff']:+.1f} points, p Holm {fmt_p(c['p_holm'])})"
                 )
         print(f"{st.name}: wrote {args.results / st.name}.md, .json, .png")
     return 1 if failed else 0

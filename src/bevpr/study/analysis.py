@@ -11,6 +11,10 @@ the seeds (and, for pooled evaluations such as ``fault_d*``, over the fault draw
   rows resampled per side);
 - the bootstrap p-value Holm-adjusted over all comparisons of the study's table.
 
+A robustness comparison (``drops``) asks whether A loses less than B from a clean to a faulty evaluation:
+per seed and query the change (faulty - clean, the faulty rows of a seed averaged over its draws), and the
+same paired bootstrap of A's mean change minus B's; Holm-adjusted over the study's robustness table.
+
 The verdict is worded from the test alone: "A beats B" iff the Holm-adjusted p <= alpha and the
 difference is > 0 ("B beats A" iff < 0); otherwise "no significant difference".
 """
@@ -34,7 +38,7 @@ from bevpr.evaluation.statistics import (
 from bevpr.reporting.run_files import BLOCK_M, read_query_table
 from bevpr.reporting.runs import QuerySetMismatch
 from bevpr.study.runner import run_status
-from bevpr.study.spec import RunItem, Side, Study
+from bevpr.study.spec import Drop, RunItem, Side, Study
 
 ALPHA = 0.05
 
@@ -104,7 +108,8 @@ def side_hits(
 
 
 def recall_metric(sh: SideHits, n_boot: int = 2000) -> dict:
-    """Results-schema recall: row mean, std over rows, k (per-row mean), n, block (and one-row Wilson)."""
+    """Results-schema recall: row mean, std over rows, k (per-row mean), n, block (and one-row Wilson);
+    per run (row) its k and Wilson interval (``wilson_per_run``)."""
     k_rows = sh.hits.sum(1)
     n = int(sh.hits.shape[1])
     multi = len(k_rows) > 1
@@ -114,6 +119,7 @@ def recall_metric(sh: SideHits, n_boot: int = 2000) -> dict:
         "std": float((sh.hits.mean(1)).std(ddof=1)) if multi else None,
         "k": k if multi else int(k),
         "k_per_run": [int(v) for v in k_rows],
+        "wilson_per_run": [list(wilson_interval(int(v), n)) for v in k_rows],
         "runs": [f"seed {s}, {e}" for s, e in sh.keys],
         "n": n,
         "n_seeds": len(k_rows),
@@ -169,6 +175,79 @@ def compare_sides(study: Study, index: dict, a: Side, b: Side, n: int = 1, n_boo
     }
 
 
+def _per_seed(sh: SideHits) -> dict:
+    """Seed -> (M,) mean hit rate over that seed's rows (its fault draws)."""
+    out = {}
+    for seed in dict.fromkeys(s for s, _ in sh.keys):
+        out[seed] = sh.hits[[i for i, (s, _) in enumerate(sh.keys) if s == seed]].mean(0)
+    return out
+
+
+def compare_drop(study: Study, index: dict, d: Drop, n: int = 1, n_boot: int = 10000) -> dict | None:
+    """Robustness of A vs B: per seed, the per-query R@n change from the clean evaluation to the faulty one
+    (mean over the seed's fault draws), for each arm; the paired place-level bootstrap of the mean change,
+    A's minus B's (> 0: A loses less), and of each arm's own change. Per arm and run, the exact McNemar test of
+    the faulty run against the same seed's clean run. None while a side has no finished run."""
+    fa = side_hits(study, index, d.a.arm, d.a.on, d.a.session, n)
+    if fa is None:
+        return None
+    sides = [side_hits(study, index, s.arm, s.on, s.session, n, fa.ids, fa.xy) for s in (d.a_clean, d.b, d.b_clean)]
+    if any(s is None for s in sides):
+        return None
+    ca, fb, cb = sides
+    out = {"a": d.a.text, "b": d.b.text, "a_clean": d.a_clean.text, "b_clean": d.b_clean.text}
+    out.update({"metric": f"R@{n}", "n_queries": int(fa.hits.shape[1])})
+    blocks = place_blocks(fa.xy, BLOCK_M)
+    changes = {}
+    for name, f, c in (("a", fa, ca), ("b", fb, cb)):
+        fs, cs = _per_seed(f), _per_seed(c)
+        seeds = [s for s in fs if s in cs]
+        if not seeds:
+            return None
+        changes[name] = np.stack([fs[s] - cs[s] for s in seeds])
+        mc = []
+        for i, (seed, ev) in enumerate(f.keys):
+            j = next((j for j, (s, _) in enumerate(c.keys) if s == seed), None)
+            if j is not None:
+                mc.append({"run": f"seed {seed}, {ev}", **mcnemar_exact(c.hits[j], f.hits[i])})
+        out[f"{name}_seeds"] = seeds
+        out[f"{name}_clean_recall"] = float(np.mean([cs[s].mean() for s in seeds]))
+        out[f"{name}_fault_recall"] = float(np.mean([fs[s].mean() for s in seeds]))
+        out[f"{name}_change"] = paired_bootstrap(changes[name], np.zeros((1, len(blocks))), blocks, n_boot=n_boot)
+        out[f"{name}_mcnemar"] = mc  # a_only: clean only (lost by the fault), b_only: faulty only
+    out["bootstrap"] = paired_bootstrap(changes["a"], changes["b"], blocks, n_boot=n_boot)
+    return out
+
+
+def drop_verdict(a: str, b: str, diff: float, p_holm: float, alpha: float = ALPHA) -> str:
+    """Wording of a robustness comparison (diff = A's change - B's change, from the Holm-adjusted test)."""
+    if p_holm <= alpha and diff > 0:
+        return f"{a} loses less than {b}"
+    if p_holm <= alpha and diff < 0:
+        return f"{b} loses less than {a}"
+    return f"no significant difference in loss between {a} and {b}"
+
+
+def drops(study: Study, index: dict, n: int = 1, n_boot: int = 10000, alpha: float = ALPHA) -> list[dict]:
+    """Every robustness comparison of the study, Holm-adjusted over the finished ones (their own table)."""
+    out = []
+    for d in study.drops:
+        try:
+            r = compare_drop(study, index, d, n, n_boot)
+        except QuerySetMismatch as e:
+            r = {"a": d.a.text, "b": d.b.text, "missing": True, "error": str(e)}
+        r = r if r is not None else {"a": d.a.text, "b": d.b.text, "missing": True}
+        r["claim"] = (
+            None if d.claim is None else {"paper": d.claim.paper, "expect": d.claim.expect, "entry": d.claim.entry}
+        )
+        out.append(r)
+    done = [r for r in out if not r.get("missing")]
+    for r, p in zip(done, holm([r["bootstrap"]["p"] for r in done]) if done else []):
+        r["p_holm"] = float(p)
+        r["verdict"] = drop_verdict(r["a"], r["b"], r["bootstrap"]["diff"], r["p_holm"], alpha)
+    return out
+
+
 def verdict(a: str, b: str, diff: float, p_holm: float, alpha: float = ALPHA) -> str:
     """The only wording a table uses for a comparison (from the Holm-adjusted paired test)."""
     if p_holm <= alpha and diff > 0:
@@ -186,7 +265,11 @@ def comparisons(study: Study, index: dict, n: int = 1, n_boot: int = 10000, alph
             r = compare_sides(study, index, c.a, c.b, n, n_boot)
         except QuerySetMismatch as e:  # reported in the table, not a dead report
             r = {"a": c.a.text, "b": c.b.text, "missing": True, "error": str(e)}
-        out.append(r if r is not None else {"a": c.a.text, "b": c.b.text, "missing": True})
+        r = r if r is not None else {"a": c.a.text, "b": c.b.text, "missing": True}
+        r["claim"] = (
+            None if c.claim is None else {"paper": c.claim.paper, "expect": c.claim.expect, "entry": c.claim.entry}
+        )
+        out.append(r)
     done = [r for r in out if not r.get("missing")]
     if done:
         for r, p in zip(done, holm([r["bootstrap"]["p"] for r in done])):

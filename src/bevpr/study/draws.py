@@ -100,7 +100,9 @@ def render_plan(items: Sequence[RunItem]) -> list[RenderUnit]:
             if str(world) not in towns:
                 towns[str(world)] = build_town(cfg["world"], cfg["seed"])
             frames = test_frames(cfg, towns[str(world)], str(name))
-            out[path] = RenderUnit(str(name), "test", session_key(cfg, str(name)), frames, (path / COMPLETE).is_file(), path)
+            out[path] = RenderUnit(
+                str(name), "test", session_key(cfg, str(name)), frames, (path / COMPLETE).is_file(), path
+            )
     return list(out.values())
 
 

@@ -3,6 +3,7 @@ comparisons, runs and provenance), ``NAME.md`` (tables, verdicts) and ``NAME.png
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import platform
@@ -16,6 +17,7 @@ from bevpr.reporting.run_files import atomic_write_text
 from bevpr.study.analysis import (
     ALPHA,
     comparisons,
+    drops,
     read_columns,
     recall_metric,
     recall_vs_radius,
@@ -23,6 +25,7 @@ from bevpr.study.analysis import (
     side_hits,
     yaw_stats,
 )
+from bevpr.study.conclusions import conclusion_paragraph, drops_markdown, fmt_p
 from bevpr.study.runner import read_record, run_status
 from bevpr.study.spec import RunItem, Study
 
@@ -43,14 +46,26 @@ def machine() -> dict:
     }
 
 
+def run_precision(item: RunItem) -> str | None:
+    """The precision a finished run evaluated at, as resolved (``test_summary.json``: ``bf16-mixed``, ``32-true``;
+    a config's ``auto`` is not an answer), else the run's config value, else None."""
+    summary = item.run_dir / "test_summary.json"
+    try:
+        p = json.loads(summary.read_text()).get("precision") if summary.is_file() else None
+    except (json.JSONDecodeError, AttributeError):
+        p = None
+    if p:
+        return str(p)
+    cfg = item.run_dir / "config.yaml"
+    if cfg.is_file():
+        c = yaml.safe_load(cfg.read_text()) or {}
+        v = c.get("precision") or (c.get("trainer") or {}).get("precision")
+        return None if v in (None, "auto") else str(v)
+    return None
+
+
 def _precisions(items: list[RunItem]) -> list[str]:
-    out = set()
-    for it in items:
-        cfg = it.run_dir / "config.yaml"
-        if it.kind == "train" and cfg.is_file():
-            c = yaml.safe_load(cfg.read_text()) or {}
-            out.add(str(c.get("precision") or (c.get("trainer") or {}).get("precision", "?")))  # the resolved key
-    return sorted(out)
+    return sorted({p for it in items if run_status(it) == "done" and (p := run_precision(it))})
 
 
 def table_rows(study: Study, index: dict) -> tuple[list[dict], list[str]]:
@@ -114,20 +129,25 @@ def comparisons_markdown(comps: list[dict]) -> str:
         mc = "; ".join(f"{m['a_only']}/{m['b_only']}, {m['p']:.2g}" for m in c["mcnemar"])
         lines.append(
             f"| {c['a']} | {c['b']} | {c['n_queries']} | {_pct(c['a_recall'])} | {_pct(c['b_recall'])} | "
-            f"{100 * bs['diff']:+.1f} [{100 * bs['low']:+.1f}, {100 * bs['high']:+.1f}] | {bs['p']:.3g} | "
-            f"{c['p_holm']:.3g} | {c['mcnemar_significant']} | {mc} | **{c['verdict']}** |"
+            f"{100 * bs['diff']:+.1f} [{100 * bs['low']:+.1f}, {100 * bs['high']:+.1f}] | {fmt_p(bs['p'])} | "
+            f"{fmt_p(c['p_holm'])} | {c['mcnemar_significant']} | {mc} | **{c['verdict']}** |"
         )
     return "\n".join(lines)
 
 
 def recall_markdown(rows: list[dict]) -> str:
-    lines = ["| arm | evaluation | session | R@1 | R@5 | R@1 per run (k of n) |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| arm | evaluation | session | R@1 | R@5 | R@1 per run: k/n [95% Wilson] |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
         m1 = r["metrics"]["R@1"]
-        per = ", ".join(str(k) for k in m1["k_per_run"])
+        per = "; ".join(
+            f"{k}/{m1['n']} [{_pct(lo)}, {_pct(hi)}]" for k, (lo, hi) in zip(m1["k_per_run"], m1["wilson_per_run"])
+        )
         lines.append(
             f"| {r['label']} | {r['extra']['evaluation']} | {r['session']} | {format_recall(m1)} | "
-            f"{format_recall(r['metrics']['R@5'])} | {per} of {m1['n']} |"
+            f"{format_recall(r['metrics']['R@5'])} | {per} |"
         )
     return "\n".join(lines)
 
@@ -146,27 +166,43 @@ def yaw_markdown(yaw: dict) -> str:
     return "\n".join(lines)
 
 
+def runs_markdown(runs: list[dict]) -> str:
+    lines = ["| run | kind | status | wall time | precision | commit |", "|---|---|---|---|---|---|"]
+    for r in runs:
+        wall = f"{r['wall_s'] / 60:.1f} min" if r.get("wall_s") else "-"
+        lines.append(
+            f"| {r['label']} | {r['kind']} | {r['status']} | {wall} | {r.get('precision') or '-'} | "
+            f"{r.get('commit') or '-'} |"
+        )
+    return "\n".join(lines)
+
+
 def write_report(study: Study, items: list[RunItem], out_dir: Path, command: str) -> dict:
     """Write ``NAME.json``, ``NAME.md`` and ``NAME.png`` under ``out_dir`` from the finished runs."""
     index = run_index(items)
     rows, missing = table_rows(study, index)
     comps = comparisons(study, index)
+    robust = drops(study, index)
     ext = extras(study, index)
     runs = []
     wall = 0.0
     for it in items:
         rec = read_record(it) or {}
         wall += float(rec.get("wall_s") or 0.0)
+        st = run_status(it)
         runs.append(
             {
                 "label": it.label,
                 "kind": it.kind,
                 "dir": str(it.run_dir),
-                "status": run_status(it),
+                "status": st,
                 "wall_s": rec.get("wall_s"),
+                "commit": rec.get("commit"),
+                "precision": run_precision(it) if st == "done" else None,
             }
         )
     n_done = sum(r["status"] == "done" for r in runs)
+    conclusion = conclusion_paragraph(comps, robust, n_done, len(runs))
     note = (
         f"{study.question} Trained with {' '.join(study.common) or 'the default recipe'} (per arm below); "
         f"{n_done}/{len(runs)} runs done."
@@ -184,6 +220,9 @@ def write_report(study: Study, items: list[RunItem], out_dir: Path, command: str
             "wall_time_s": wall,
             "runs": runs,
             "comparisons": comps,
+            "drops": robust,
+            "conclusion": conclusion,
+            "run_commits": sorted({r["commit"] for r in runs if r["commit"]}),
             "alpha": ALPHA,
             "missing": missing,
             **ext,
@@ -198,7 +237,12 @@ def write_report(study: Study, items: list[RunItem], out_dir: Path, command: str
         "",
         f"Runs done: {n_done}/{len(runs)}; seeds {list(study.seeds)}; precision {', '.join(doc['precision']) or '?'}; "
         f"machine {doc['machine']['host']} ({doc['machine']['cpu_count']} CPUs, GPU {doc['machine']['gpu']}); "
-        f"wall time of the runs {wall / 3600:.2f} h. Commit `{doc['commit']}`; command: `{command}`.",
+        f"wall time of the runs {wall / 3600:.2f} h. Runs made at commit(s) "
+        f"{', '.join(f'`{c}`' for c in doc['run_commits']) or '?'}; report at `{doc['commit']}`; command: `{command}`.",
+        "",
+        "## Conclusion",
+        "",
+        conclusion,
         "",
         "## Recall",
         "",
@@ -219,8 +263,22 @@ def write_report(study: Study, items: list[RunItem], out_dir: Path, command: str
             f"R@1 difference, Holm-adjusted over the {len([c for c in comps if not c.get('missing')])} comparisons "
             f"of this table, gives p <= {ALPHA}. McNemar: exact test per run pair (same seed and evaluation).",
         ]
+    if robust:
+        md += [
+            "",
+            "## Robustness (loss from clean to faulty)",
+            "",
+            drops_markdown(robust),
+            "",
+            "Change = faulty - clean R@1 of the same models (per seed; the faulty runs of a seed averaged over its "
+            "fault draws), in points, with its 95% paired place-level bootstrap interval. A's change - B's > 0: A loses "
+            f"less. p: paired bootstrap, Holm-adjusted over the {len([d for d in robust if not d.get('missing')])} "
+            "rows of this table. McNemar: exact test of each faulty run against its seed's clean run, runs with "
+            "p <= 0.05.",
+        ]
     if ext["yaw"]:
         md += ["", "## Yaw", "", yaw_markdown(ext["yaw"])]
+    md += ["", "## Runs", "", runs_markdown(runs)]
     if missing:
         md += ["", "## Not run yet", "", *[f"- {m}" for m in missing]]
     atomic_write_text(out_dir / f"{study.name}.md", "\n".join(md) + "\n")

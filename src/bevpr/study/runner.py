@@ -5,7 +5,7 @@ folder fixed by the study (``hydra.run.dir``), so an interruption at any point l
 epoch in progress:
 
 - **done**: the folder holds ``test_queries.csv`` and ``test_summary.json`` (written last, atomically);
-  skipped. ``study_run.json`` beside them records the command, wall time and exit status.
+  skipped. ``study_run.json`` beside them records the command, wall time, exit status and commit.
 - **resume**: a training folder with ``checkpoints/last.ckpt`` (saved after every epoch) but no test
   files restarts from it (``ckpt_path=<that file>``, never a search elsewhere).
 - **pending**: everything else (an evaluation waits for its training's ``best.ckpt``).
@@ -124,6 +124,10 @@ def run_all(
     pending = list(todo)
     running: dict = {}
 
+    from bevpr.reporting.results import git_commit
+
+    commit = git_commit()  # of the code the runs are started from (+dirty: uncommitted changes)
+
     def launch(it: RunItem, pool):
         argv = command(it, launcher)
         t0 = time.time()
@@ -159,6 +163,7 @@ def run_all(
                 wall = time.time() - t0
                 ok = rc == 0 and run_status(it) == "done"
                 rec = {"command": argv, "returncode": rc, "wall_s": wall, "started": t0, "resumed": status == "resume"}
+                rec["commit"] = commit
                 if it.run_dir.is_dir() or ok:
                     atomic_write_text(it.run_dir / RECORD, json.dumps(rec, indent=1))
                 counts["ran" if ok else "failed"] += 1

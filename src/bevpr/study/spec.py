@@ -15,7 +15,10 @@ retraining (``bevpr.evaluate`` overrides: held-out sessions, fault draws, towns,
     evaluations:                     # name -> {overrides: [bevpr.evaluate overrides], sessions: [...], minutes}
     fault_draws:                     # generator of evaluations fault_d<draw> (see :func:`fault_evaluations`)
     table: [EVAL:SESSION, ...]       # the rows of the recall table (default: test:query)
-    comparisons:                     # {a: ARM, b: ARM, on: EVAL:SESSION or a list; a_on / b_on per side}
+    comparisons:                     # {a: ARM, b: ARM, on: EVAL:SESSION or a list; a_on / b_on per side,
+                                     #  claim: {paper: "what the paper reports", expect: a | b | none}}
+    drops:                           # robustness: {a, b, clean: EVAL:SESSION, on: [EVAL:SESSION, ...], claim}
+                                     # compares A's R@1 change clean -> faulty with B's (difference in differences)
     plot: bars | faults | radius | matrix
     radii: [1, 2, ...]               # plot radius: R@5 vs revisit radius (metres)
 
@@ -83,9 +86,30 @@ class Side:
 
 
 @dataclass(frozen=True)
+class Claim:
+    """What the paper says of a comparison: its numbers (text) and which side it finds better (a, b or none)."""
+
+    paper: str
+    expect: str  # a | b | none
+    entry: str = ""  # the study file's entry it comes from (comparisons[i] / drops[i]): one claim, several levels
+
+
+@dataclass(frozen=True)
 class Comparison:
     a: Side
     b: Side
+    claim: Claim | None = None
+
+
+@dataclass(frozen=True)
+class Drop:
+    """A's R@1 change from ``a_clean`` to ``a`` (a faulty evaluation) against B's: (A - A_clean) - (B - B_clean)."""
+
+    a: Side
+    b: Side
+    a_clean: Side
+    b_clean: Side
+    claim: Claim | None = None
 
 
 @dataclass
@@ -104,6 +128,7 @@ class Study:
     plot: str
     radii: tuple[float, ...]
     raw: dict
+    drops: list[Drop] = field(default_factory=list)
 
     def eval_names(self, pattern: str) -> list[str]:
         """The evaluation names an EVAL pattern selects (``test`` is the training's own test)."""
@@ -141,6 +166,32 @@ def _side(study_path: Path, entry: dict, which: str, arms: dict) -> list[Side]:
             raise StudyError(f"{_where(study_path, 'comparisons.on')}: expected EVAL:SESSION, got {item!r}")
         out.append(Side(arm, ev, sess))
     return out
+
+
+COMPARISON_KEYS = ("a", "b", "on", "a_on", "b_on", "claim")
+DROP_KEYS = ("a", "b", "clean", "on", "claim")
+
+
+def _entry(c, where: str, known: tuple[str, ...]) -> dict:
+    """A comparison / drop entry with its keys checked. YAML 1.1 (PyYAML) reads a bare ``on:`` key as the
+    boolean True: it is taken as ``on`` here, never dropped (a dropped ``on`` would silently compare the
+    training's own test instead of the sessions named)."""
+    if not isinstance(c, dict):
+        raise StudyError(f"{where}: expected a mapping with keys {list(known)}, got {c!r}")
+    out = {("on" if k is True else k): v for k, v in c.items()}
+    unknown = [k for k in out if k not in known]
+    if unknown:
+        raise StudyError(f"{where}: unknown key(s) {unknown} (known: {list(known)})")
+    return out
+
+
+def _claim(entry: dict, where: str, name: str) -> Claim | None:
+    c = entry.get("claim")
+    if c is None:
+        return None
+    if not isinstance(c, dict) or c.get("expect") not in ("a", "b", "none") or not c.get("paper"):
+        raise StudyError(f"{where}.claim: expected {{paper: str, expect: a | b | none}}, got {c!r}")
+    return Claim(str(c["paper"]), str(c["expect"]), name)
 
 
 def fault_evaluations(spec: dict, where: str) -> dict[str, Evaluation]:
@@ -217,12 +268,23 @@ def load_study(name_or_path: str | Path, study_dir: Path = STUDY_DIR) -> Study:
         table.append((ev, sess or "query"))
     comps = []
     for i, c in enumerate(raw.get("comparisons") or []):
-        if not isinstance(c, dict):
-            raise StudyError(f"{_where(path, f'comparisons[{i}]')}: expected {{a, b, on}}, got {c!r}")
+        c = _entry(c, _where(path, f"comparisons[{i}]"), COMPARISON_KEYS)
         sa, sb = _side(path, c, "a", arms), _side(path, c, "b", arms)
         if len(sa) != len(sb):
             raise StudyError(f"{_where(path, f'comparisons[{i}]')}: a_on and b_on list different numbers of items")
-        comps += [Comparison(x, y) for x, y in zip(sa, sb)]
+        claim = _claim(c, _where(path, f"comparisons[{i}]"), f"comparisons[{i}]")
+        comps += [Comparison(x, y, claim) for x, y in zip(sa, sb)]
+    drops = []
+    for i, c in enumerate(raw.get("drops") or []):
+        where = _where(path, f"drops[{i}]")
+        c = _entry(c, where, DROP_KEYS)
+        if "clean" not in c or "on" not in c:
+            raise StudyError(f"{where}: expected {{a, b, clean: EVAL:SESSION, on: [EVAL:SESSION, ...]}}, got {c!r}")
+        sa, sb = _side(path, c, "a", arms), _side(path, c, "b", arms)
+        ca = _side(path, {"a": c["a"], "on": c["clean"]}, "a", arms)[0]
+        cb = _side(path, {"b": c["b"], "on": c["clean"]}, "b", arms)[0]
+        claim = _claim(c, where, f"drops[{i}]")
+        drops += [Drop(x, y, ca, cb, claim) for x, y in zip(sa, sb)]
     study = Study(
         name=path.stem,
         path=path,
@@ -238,11 +300,14 @@ def load_study(name_or_path: str | Path, study_dir: Path = STUDY_DIR) -> Study:
         plot=plot,
         radii=tuple(float(r) for r in raw.get("radii", [1, 2, 3, 5, 7.5, 10, 15, 20, 25])),
         raw=raw,
+        drops=drops,
     )
     for ev, _ in table:
         study.eval_names(ev)
-    for c in comps:
+    for c in [*comps, *drops]:
         study.eval_names(c.a.on), study.eval_names(c.b.on)
+    for d in drops:
+        study.eval_names(d.a_clean.on), study.eval_names(d.b_clean.on)
     return study
 
 
