@@ -4,7 +4,7 @@ title: "Backbones (deformable BEV-DFT, RGB)"
 paper: "backbone figure"
 question: How does the image backbone change R@1 of the deformable BEV-DFT model (trained from scratch here)?
 seeds: [0, 1, 2]
-common: []
+common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:
   deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
   deformable_resnet18: {train: [+experiment=table2_deformable_rgb, backbone=resnet18], minutes: 30}

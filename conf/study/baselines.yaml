@@ -6,7 +6,7 @@ question: >
   Where do a NetVLAD aggregator (on the panorama feature map and on the polar BEV) and the training-free Scan
   Context (LiDAR) stand against the BEV-DFT models on the same queries?
 seeds: [0, 1, 2]
-common: []
+common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:
   netvlad_pano: {train: [encoder=panorama, aggregator=netvlad], minutes: 6}
   netvlad_bev: {train: [encoder=deformable, aggregator=netvlad], minutes: 7}

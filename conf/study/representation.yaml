@@ -6,7 +6,7 @@ question: >
   Is the BEV better than the panorama, and the DFT better than GeM on the BEV? The paper (NCLT R@1): panorama-GeM
   58.7, BEV-GeM 63.6, BEV-DFT 81.3; fusion 77.8 / 81.5 / 91.6.
 seeds: [0, 1, 2]
-common: []
+common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:
   pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
   bev_gem_rgb: {train: [+experiment=table1_bev_rgb_gem], minutes: 6.5}

@@ -8,7 +8,7 @@ question: >
   Does a BEV model trained on one camera rig keep its recall on another rig? Each test rig's column compares the
   model trained on that rig with the models trained on the others, on the same queries.
 seeds: [0, 1, 2]
-common: []
+common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:
   vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
   vanilla_nclt_like: {train: [+experiment=table2_vanilla_rgb, data.rig=nclt_like], minutes: 18}

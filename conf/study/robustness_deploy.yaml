@@ -10,7 +10,7 @@ question: >
   calibration". Trained clean, does deformable lose less R@1 than vanilla when the query rig's cameras are
   rotated (sigma 1, 2, 4 deg), shifted (0.1, 0.25, 0.5 m) or out of sync (20, 50, 100 ms per camera)?
 seeds: [0, 1, 2]
-common: []
+common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:
   vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
   deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}

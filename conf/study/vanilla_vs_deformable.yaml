@@ -7,7 +7,7 @@ question: >
   queries, with and without LiDAR fusion? The paper reports RGB 81.3 vs 74.5 (deformable better) and fusion
   91.6 vs 92.8 (vanilla better) R@1 on NCLT.
 seeds: [0, 1, 2]
-common: []          # the default recipe (conf/train.yaml: tiny backbone, 3 epochs, CPU)
+common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:               # minutes: per run on 2 shared CPU cores (issue 11, old world; estimates for this world)
   vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
   deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}

@@ -6,7 +6,7 @@ question: >
   How accurate is the relative yaw from the polar BEV (DFT phase correlation) per model? Quartiles over the
   queries whose top-1 is correct; the share counts queries localized (top-1) with an error under 5 deg.
 seeds: [0, 1, 2]
-common: []
+common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:
   vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
   deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}

@@ -193,3 +193,38 @@ def OmegaList(node) -> list:
     from omegaconf import OmegaConf
 
     return list(OmegaConf.to_container(node))
+
+
+def test_an_interrupted_study_stops_its_runs_in_flight(tmp_path):
+    """Ctrl-C while runs are in flight: the child processes are terminated (no orphan training that a restarted
+    study would run a second time into the same folder), and nothing is recorded as done."""
+    import sys
+    import time
+
+    from bevpr.study import runner
+
+    study = load_study(_two_arm_study(tmp_path))
+    items = expand_runs(study, tmp_path / "runs")
+    seen = []
+
+    def sleeper(argv, log_path):
+        return runner.default_execute([sys.executable, "-c", "import time; time.sleep(60)"], log_path)
+
+    def print_fn(line):
+        if not line.startswith("start"):
+            return
+        if seen:  # the second launch: interrupt once the first child runs
+            t0 = time.time()
+            while not runner._LIVE and time.time() - t0 < 10:
+                time.sleep(0.02)
+            seen.extend(runner._LIVE)
+            raise KeyboardInterrupt
+        seen.append(None)
+
+    t0 = time.time()
+    with pytest.raises(KeyboardInterrupt):
+        run_all(items, jobs=2, execute=sleeper, print_fn=print_fn)
+    procs = [p for p in seen if p is not None]
+    assert len(procs) == 1 and procs[0].returncode is not None and procs[0].returncode < 0  # terminated
+    assert time.time() - t0 < 30 and not runner._LIVE
+    assert not (items[0].run_dir / "study_run.json").exists()

@@ -42,6 +42,16 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _exit_on_sigterm() -> None:
+    """SIGTERM (``kill``, a scheduler's preemption) raises SystemExit, so that the runs in flight are stopped."""
+    import signal
+
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     bad = [o for o in args.overrides if "=" not in o]
@@ -83,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"== all: about {total:.0f} min ({total / 60:.1f} h) left, shared runs counted once")
         return 0
     failed = 0
+    _exit_on_sigterm()
     for st in studies:
         items = expand_runs(st, args.root, tuple(args.overrides))
         if not args.report_only:

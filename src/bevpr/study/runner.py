@@ -67,11 +67,12 @@ def read_record(item: RunItem) -> dict | None:
 
 
 def measured_minutes(items: Sequence[RunItem]) -> dict[tuple[str, str], float]:
-    """Mean measured wall minutes of the finished runs, per (kind, arm) and per (kind, "*")."""
+    """Mean measured wall minutes of the finished runs (not resumed ones), per (kind, arm) and per (kind, "*")."""
     acc: dict[tuple[str, str], list[float]] = {}
     for it in items:
         rec = read_record(it)
-        if rec and rec.get("returncode") == 0 and rec.get("wall_s"):
+        # a resumed run's wall time is its last part only: not a run's cost
+        if rec and rec.get("returncode") == 0 and rec.get("wall_s") and not rec.get("resumed"):
             for key in ((it.kind, it.arm if it.kind == "train" else it.evaluation), (it.kind, "*")):
                 acc.setdefault(key, []).append(float(rec["wall_s"]) / 60.0)
     return {k: sum(v) / len(v) for k, v in acc.items()}
@@ -89,13 +90,34 @@ def _fmt_min(m: float) -> str:
     return f"{m:.0f} min" if m < 120 else f"{m / 60:.1f} h"
 
 
+_LIVE: set[subprocess.Popen] = set()  # the run processes in flight (stopped with the study: see run_all)
+
+
 def default_execute(argv: list[str], log_path: Path) -> int:
     """Run a process with its output in ``log_path`` (appended; a resumed run keeps its earlier log)."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "a") as log:
         log.write(f"\n$ {' '.join(argv)}\n")
         log.flush()
-        return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT).wait()
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        _LIVE.add(proc)
+        try:
+            return proc.wait()
+        finally:
+            _LIVE.discard(proc)
+
+
+def stop_runs(grace_s: float = 30.0) -> None:
+    """Terminate the run processes still in flight (then kill after ``grace_s``): an interrupted study leaves
+    no orphan training that a restarted study would run a second time into the same folder."""
+    procs = list(_LIVE)
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
 
 
 def run_all(
@@ -111,77 +133,83 @@ def run_all(
     Prints one progress line per finished run with the estimated time left (from the measured wall
     times of the runs done so far, else the study's per-run estimates). Returns counts
     ``{"done_before", "ran", "failed", "blocked"}``. ``execute(argv, log_path) -> returncode``.
+    An interruption (Ctrl-C, SIGTERM, a crash) terminates the runs in flight (:func:`stop_runs`); their
+    folders stay resumable.
     """
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    from bevpr.reporting.results import git_commit
 
     todo = [it for it in items if run_status(it) != "done"]
     counts = {"done_before": len(items) - len(todo), "ran": 0, "failed": 0, "blocked": 0}
     if not todo:
         print_fn(f"all {len(items)} runs done")
         return counts
+    commit = git_commit()  # of the code the runs are started from (+dirty: uncommitted changes)
     failed: set[Path] = set()
     started = time.time()
     pending = list(todo)
     running: dict = {}
 
-    from bevpr.reporting.results import git_commit
-
-    commit = git_commit()  # of the code the runs are started from (+dirty: uncommitted changes)
-
-    def launch(it: RunItem, pool):
+    def launch(it: RunItem, pool) -> None:
         argv = command(it, launcher)
-        t0 = time.time()
         status = run_status(it)
         print_fn(f"start {it.label} ({status}) -> {it.run_dir}")
-        fut = pool.submit(execute, argv, it.run_dir / "study_log.txt")
-        running[fut] = (it, argv, t0, status)
+        running[pool.submit(execute, argv, it.run_dir / "study_log.txt")] = (it, argv, time.time(), status)
+
+    def finish(fut) -> None:
+        it, argv, t0, status = running.pop(fut)
+        try:
+            rc = int(fut.result())
+        except Exception as e:  # noqa: BLE001 - a crashed executor is a failed run, not a dead study
+            print_fn(f"{it.label}: {e}")
+            rc = -1
+        wall = time.time() - t0
+        ok = rc == 0 and run_status(it) == "done"
+        rec = {"command": argv, "returncode": rc, "wall_s": wall, "started": t0, "resumed": status == "resume"}
+        rec["commit"] = commit
+        if it.run_dir.is_dir() or ok:
+            atomic_write_text(it.run_dir / RECORD, json.dumps(rec, indent=1))
+        counts["ran" if ok else "failed"] += 1
+        if not ok:
+            failed.add(it.run_dir)
+            if not keep_going:
+                pending.clear()
+        left = [x for x in pending if x.parent is None or x.parent.run_dir not in failed]
+        left += [x for x, *_ in running.values()]
+        measured = measured_minutes(items)
+        eta = sum(estimate_minutes(x, measured)[0] for x in left) / max(1, jobs)
+        n_done = counts["done_before"] + counts["ran"]
+        what = "done" if ok else f"FAILED (rc {rc}, log {it.run_dir / 'study_log.txt'})"
+        print_fn(
+            f"[{n_done}/{len(items)}] {what} "
+            f"{it.label} in {_fmt_min(wall / 60)}; {len(left)} left, about {_fmt_min(eta)} "
+            f"(elapsed {_fmt_min((time.time() - started) / 60)})"
+        )
 
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        while pending or running:
-            for it in list(pending):
-                if len(running) >= max(1, jobs):
-                    break
-                if it.parent is not None and it.parent.run_dir in failed:
+        try:
+            while pending or running:
+                for it in list(pending):
+                    if len(running) >= max(1, jobs):
+                        break
+                    if it.parent is not None and it.parent.run_dir in failed:
+                        pending.remove(it)
+                        counts["blocked"] += 1
+                        print_fn(f"skip {it.label}: its training failed")
+                        continue
+                    if it.parent is not None and run_status(it.parent) != "done":
+                        continue  # waits for its training
                     pending.remove(it)
-                    counts["blocked"] += 1
-                    print_fn(f"skip {it.label}: its training failed")
-                    continue
-                if it.parent is not None and run_status(it.parent) != "done":
-                    continue  # waits for its training
-                pending.remove(it)
-                launch(it, pool)
-            if not running:
-                break
-            finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            for fut in finished:
-                it, argv, t0, status = running.pop(fut)
-                try:
-                    rc = int(fut.result())
-                except Exception as e:  # noqa: BLE001 - a crashed executor is a failed run, not a dead study
-                    print_fn(f"{it.label}: {e}")
-                    rc = -1
-                wall = time.time() - t0
-                ok = rc == 0 and run_status(it) == "done"
-                rec = {"command": argv, "returncode": rc, "wall_s": wall, "started": t0, "resumed": status == "resume"}
-                rec["commit"] = commit
-                if it.run_dir.is_dir() or ok:
-                    atomic_write_text(it.run_dir / RECORD, json.dumps(rec, indent=1))
-                counts["ran" if ok else "failed"] += 1
-                if not ok:
-                    failed.add(it.run_dir)
-                    if not keep_going:
-                        pending.clear()
-                left = [x for x in pending if x.parent is None or x.parent.run_dir not in failed]
-                left += [x for x, *_ in running.values()]
-                measured = measured_minutes(items)
-                eta = sum(estimate_minutes(x, measured)[0] for x in left) / max(1, jobs)
-                n_done = counts["done_before"] + counts["ran"]
-                what = "done" if ok else f"FAILED (rc {rc}, log {it.run_dir / 'study_log.txt'})"
-                print_fn(
-                    f"[{n_done}/{len(items)}] {what} "
-                    f"{it.label} in {_fmt_min(wall / 60)}; {len(left)} left, about {_fmt_min(eta)} "
-                    f"(elapsed {_fmt_min((time.time() - started) / 60)})"
-                )
+                    launch(it, pool)
+                if not running:
+                    break
+                finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    finish(fut)
+        except BaseException:  # stop the children before the pool waits for their threads
+            stop_runs()
+            raise
     return counts
 
 
