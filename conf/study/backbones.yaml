@@ -6,7 +6,7 @@ question: How does the image backbone change R@1 of the deformable BEV-DFT model
 seeds: [0, 1, 2]
 common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 9.2, cost: "measured (default runs of 2026-12-15, seeds 1-2, bf16: 9.5 / 8.8 min)"}
   deformable_resnet18: {train: [+experiment=table2_deformable_rgb, backbone=resnet18], minutes: 30}
   deformable_resnet34: {train: [+experiment=table2_deformable_rgb, backbone=resnet34], minutes: 50}
   deformable_effb0: {train: [+experiment=table2_deformable_rgb, backbone=efficientnet_b0], minutes: 45}

@@ -11,8 +11,8 @@ arms:
   netvlad_pano: {train: [encoder=panorama, aggregator=netvlad], minutes: 6}
   netvlad_bev: {train: [encoder=deformable, aggregator=netvlad], minutes: 7}
   pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
-  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "measured (issue 11: fusion 16-19 min)"}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 9.2, cost: "measured (default runs of 2026-12-15, seeds 1-2, bf16: 9.5 / 8.8 min)"}
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "issue 11 (old code and world: fusion 16-19 min)"}
   scan_context: {kind: scan_context, minutes: 3}
 table: [test:query]
 comparisons:

@@ -10,10 +10,10 @@ common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for 
 arms:
   pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
   bev_gem_rgb: {train: [+experiment=table1_bev_rgb_gem], minutes: 6.5}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}       # BEV-DFT
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 9.2, cost: "measured (default runs of 2026-12-15, seeds 1-2, bf16: 9.5 / 8.8 min)"}       # BEV-DFT
   pano_gem_fusion: {train: [+experiment=table1_panorama_fusion], minutes: 8}
   bev_gem_fusion: {train: [+experiment=table1_bev_fusion_gem], minutes: 16}
-  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "measured (issue 11: fusion 16-19 min)"}  # BEV-DFT fusion
+  deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "issue 11 (old code and world: fusion 16-19 min)"}  # BEV-DFT fusion
 table: [test:query]
 comparisons:
   - {a: bev_gem_rgb, b: pano_gem_rgb}

@@ -12,11 +12,12 @@ question: >
 seeds: [0, 1, 2]
 common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:
-  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 9.5, cost: "estimate (step CPU within 10% of deformable, docs/performance.md)"}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 9.2, cost: "measured (default runs of 2026-12-15, seeds 1-2, bf16: 9.5 / 8.8 min)"}
 fault_draws:
   draws: [0, 1, 2]
-  minutes: 4            # estimate: rendering 9 fault sessions of the test region (first use) + inference
+  minutes: 3.5          # estimate: db + 9 x 686 queries at ~27 ms/frame (the benchmark's inference rate);
+                        # the renders of new draws are counted apart (--dry-run, budget.md)
   zero: test:query      # level 0 of every family: the clean query session of the training's own test
   units: {rotation: "sigma, deg", translation: "sigma, m", time_offset: "sigma, ms"}
   sessions:

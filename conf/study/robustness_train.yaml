@@ -11,15 +11,15 @@ question: >
 seeds: [0, 1, 2]
 common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
 arms:
-  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 15, cost: "measured (issue 11)"}
-  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 6.5, cost: "measured (issue 11)"}
-  vanilla_rot2: {train: [+experiment=table2_vanilla_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 15}
-  deformable_rot2: {train: [+experiment=table2_deformable_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 6.5}
-  vanilla_sync50: {train: [+experiment=table2_vanilla_rgb, +data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 15}
-  deformable_sync50: {train: [+experiment=table2_deformable_rgb, +data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 6.5}
+  vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 9.5, cost: "estimate (step CPU within 10% of deformable, docs/performance.md)"}
+  deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 9.2, cost: "measured (default runs of 2026-12-15, seeds 1-2, bf16: 9.5 / 8.8 min)"}
+  vanilla_rot2: {train: [+experiment=table2_vanilla_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 10.5}  # + its faulty query renders
+  deformable_rot2: {train: [+experiment=table2_deformable_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 10.2}
+  vanilla_sync50: {train: [+experiment=table2_vanilla_rgb, +data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 10.5}
+  deformable_sync50: {train: [+experiment=table2_deformable_rgb, +data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 10.2}
 fault_draws:            # the evaluated query rigs, fully defined (whatever the training's query faults were)
   draws: [0]
-  minutes: 2
+  minutes: 1.5         # estimate: db + 3 x 686 queries at ~27 ms/frame (the benchmark's inference rate)
   sessions:
     clean: {family: none, level: 0, faults: {}}
     rot2deg: {family: rotation, level: 2, faults: {rot_sigma_deg: 2.0}}

@@ -120,17 +120,16 @@ def test_report_says_no_difference_when_the_test_does_not_reject(tmp_path):
 def test_budget_counts_a_shared_training_once(tmp_path):
     from bevpr.study.budget import budget_markdown
 
-    p = _study(tmp_path, 1, 1)
-    q = tmp_path / "tiny2.yaml"
-    q.write_text(
-        p.read_text().replace(
-            "b: {train: [encoder=deformable], minutes: 0.2}", "b: {train: [encoder=panorama], minutes: 0.5}"
-        )
-    )
+    arms = "arms:\n  a: {train: [encoder=vanilla], minutes: 6}\n  b: {train: [encoder=%s], minutes: %d}\n"
+    p, q = tmp_path / "tiny.yaml", tmp_path / "tiny2.yaml"
+    p.write_text("seeds: [0]\n" + arms % ("deformable", 12))
+    q.write_text("seeds: [0]\n" + arms % ("panorama", 30))
     text = budget_markdown([load_study(p), load_study(q)], tmp_path / "runs")
-    # tiny: a (0.1) + b (0.2); tiny2 shares a, adds its own b (0.5): 0.8 min in all
-    assert "| tiny | 2 | 0 | 2 | 0 | 0.0 |" in text and "| tiny2 | 2 | 0 | 1 | 0 | 0.0 |" in text
-    assert "about 0.0 h" in text and "| a | 0.1 | estimate | tiny, tiny2 |" in text
+    # tiny: a (6) + b (12) = 0.3 h; tiny2 shares a, adds its own b (30) = 0.5 h: 0.8 h in all
+    assert "| tiny | 2 | 0 | 2 | 0 | 0 (0 min) | 0.3 | 0.3 |" in text
+    assert "| tiny2 | 2 | 0 | 1 | 0 | 0 (0 min) | 0.5 | 0.5 |" in text
+    assert "| **all** | | | | | | **0.8** | 0.8 |" in text and "about 0.8 h" in text
+    assert "| a | 6 | estimate | tiny, tiny2 |" in text
 
 
 def test_same_model_on_two_sessions_is_paired_by_frame_and_position(tmp_path):

@@ -14,8 +14,15 @@ from bevpr.study.runner import estimate_minutes, measured_minutes, run_status
 from bevpr.study.spec import Study, expand_runs
 
 
-def budget_markdown(studies: list[Study], root: Path, extra: tuple[str, ...] = (), jobs: int = 1) -> str:
+def budget_markdown(
+    studies: list[Study], root: Path, extra: tuple[str, ...] = (), jobs: int = 1, renders: bool = True
+) -> str:
+    """The budget table (Markdown). ``renders``: add the synthetic test-region renders the evaluations need
+    (:func:`bevpr.study.draws.render_plan`, at :data:`~bevpr.study.draws.RENDER_CPU_S_PER_FRAME` on 2 workers)."""
+    from bevpr.study.draws import RENDER_CPU_S_PER_FRAME, render_plan
+
     seen: set[Path] = set()
+    seen_units: set[Path] = set()
     arms: dict[tuple[str, float, str], list[str]] = {}
     rows, total, total_est = [], 0.0, 0.0
     for st in studies:
@@ -24,23 +31,29 @@ def budget_markdown(studies: list[Study], root: Path, extra: tuple[str, ...] = (
         new = [it for it in items if it.run_dir not in seen]
         seen |= {it.run_dir for it in items}
         mins = [(it, *estimate_minutes(it, measured)) for it in new if run_status(it) != "done"]
-        m_all = sum(m for _, m, _ in mins)
+        units = [u for u in render_plan([it for it, *_ in mins]) if not u.cached and u.path not in seen_units]
+        seen_units |= {u.path for u in units}
+        frames = sum(u.frames for u in units) if renders else 0
+        render_min = frames * RENDER_CPU_S_PER_FRAME / 60 / 2  # wall minutes, 2 render workers
+        m_all = sum(m for _, m, _ in mins) + render_min
         m_est = sum(m for it, m, real in mins if not real and (it.kind != "train" or not _measured_arm(st, it.arm)))
+        m_est += render_min
         total += m_all
         total_est += m_est
         n_train = sum(it.kind != "evaluate" for it in items)
         rows.append(
             f"| {st.name} | {n_train} | {len(items) - n_train} | {sum(it.kind != 'evaluate' for it in new)} | "
-            f"{len(new) - sum(it.kind != 'evaluate' for it in new)} | {m_all / 60:.1f} | {m_est / 60:.1f} |"
+            f"{len(new) - sum(it.kind != 'evaluate' for it in new)} | {frames} ({render_min:.0f} min) | "
+            f"{m_all / 60:.1f} | {m_est / 60:.1f} |"
         )
         for a in st.arms.values():
             arms.setdefault((a.name, a.minutes, a.cost), []).append(st.name)
     out = [
-        "| study | trainings (runs) | evaluations (runs) | new trainings | new evaluations | CPU-hours left (new runs) "
-        "| of which from estimates |",
-        "|---|---|---|---|---|---|---|",
+        "| study | trainings (runs) | evaluations (runs) | new trainings | new evaluations "
+        "| frames to render (wall) | hours left on the 2-core machine (new runs) | of which from estimates |",
+        "|---|---|---|---|---|---|---|---|",
         *rows,
-        f"| **all** | | | | | **{total / 60:.1f}** | {total_est / 60:.1f} |",
+        f"| **all** | | | | | | **{total / 60:.1f}** | {total_est / 60:.1f} |",
         "",
         f"Sequential on one machine ({jobs} run at a time): about {total / 60 / max(1, jobs):.1f} h.",
         "",

@@ -78,7 +78,7 @@ def test_frames(cfg: dict, town, name: str) -> int:
 
 
 def render_plan(items: Sequence[RunItem]) -> list[RenderUnit]:
-    """Every (query session, test region) unit the study's evaluations read, once each, in run order."""
+    """Every (session, test region) unit the study's evaluations read (database and queries), once each."""
     from bevpr.data.synthetic.cache import session_key, synthetic_config, unit_dir, world_dir
     from bevpr.data.synthetic.store import COMPLETE
     from bevpr.data.synthetic.world import build_town
@@ -93,7 +93,8 @@ def render_plan(items: Sequence[RunItem]) -> list[RenderUnit]:
             continue
         cfg = synthetic_config(data)
         world = world_dir(data, cfg)
-        for name in OmegaConf.to_container(data.test.queries):
+        names = [data.test.database, *OmegaConf.to_container(data.test.queries)]  # another town / rig: its db too
+        for name in names:
             path = unit_dir(world, cfg, str(name), "test")
             if path in out:
                 continue
