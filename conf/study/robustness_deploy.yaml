@@ -4,7 +4,7 @@
 # every fault key set), with 3 independent draws (faults.seed = draw; one draw = one rig, drawn per camera).
 order: 2               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Robustness at deploy time: R@1 vs calibration and synchronization error of the query rig"
-paper: "Sec. V-C (deformable attention vs inaccurate calibration and synchronization)"
+paper: "Sec. IV (Deformable BEV Representation: deformable attention vs inaccurate calibration and synchronization)"
 question: >
   The paper claims "deformable attention provides a solution to the problem of inaccurate synchronization and
   calibration". Trained clean, does deformable lose less R@1 than vanilla when the query rig's cameras are
@@ -41,11 +41,11 @@ comparisons:        # R@1 of the two encoders at each fault level (the clean lev
 drops:              # the paper's claim proper: deformable loses less R@1 than vanilla from the clean to a faulty rig
   - {a: deformable_rgb, b: vanilla_rgb, clean: test:query, on: ["fault_d*:rot1deg", "fault_d*:rot2deg",
                                                                "fault_d*:rot4deg"],
-     claim: {paper: "Sec. III-B: deformable attention alleviates inaccurate calibration (rotation error; no number given)", expect: a}}
+     claim: {paper: "Sec. IV: deformable attention alleviates inaccurate calibration (rotation error; no number given)", expect: a}}
   - {a: deformable_rgb, b: vanilla_rgb, clean: test:query, on: ["fault_d*:trans10cm", "fault_d*:trans25cm",
                                                                "fault_d*:trans50cm"],
-     claim: {paper: "Sec. III-B: deformable attention alleviates inaccurate calibration (translation error; no number given)", expect: a}}
+     claim: {paper: "Sec. IV: deformable attention alleviates inaccurate calibration (translation error; no number given)", expect: a}}
   - {a: deformable_rgb, b: vanilla_rgb, clean: test:query, on: ["fault_d*:sync20ms", "fault_d*:sync50ms",
                                                                "fault_d*:sync100ms"],
-     claim: {paper: "Sec. III-B: deformable attention alleviates synchronization error (no number given)", expect: a}}
+     claim: {paper: "Sec. IV: deformable attention alleviates synchronization error (no number given)", expect: a}}
 plot: faults

@@ -4,7 +4,7 @@
 # sessions, so the faulty test rig is the rig seen in training (one rig, as a real car has).
 order: 3               # run order of `python -m bevpr.study all` (the issue's priority)
 title: "Robustness at training time: faults in a training session (rotation 0 / 2 deg, time offset 0 / 50 ms)"
-paper: "Sec. V-C (Oxford: trained on imperfect calibration)"
+paper: "Sec. IV (Deformable BEV Representation) and tab:vpr_result Oxford (trained on imperfect calibration)"
 question: >
   With the miscalibration (or desynchronization) present in training, does deformable beat vanilla on the faulty
   rig, and does training on the faulty rig recover what a clean-trained model loses on it?
@@ -29,7 +29,7 @@ comparisons:
   - {a: deformable_rot2, b: vanilla_rot2, on: fault_d0:rot2deg,
      claim: {paper: "Oxford (imperfect calibration, in training too): RGB R@1 deformable 81.0 vs vanilla 79.0", expect: a}}
   - {a: deformable_sync50, b: vanilla_sync50, on: fault_d0:sync50ms,
-     claim: {paper: "Sec. III-B: deformable attention alleviates synchronization error (no number given)", expect: a}}
+     claim: {paper: "Sec. IV: deformable attention alleviates synchronization error (no number given)", expect: a}}
   - {a: vanilla_rot2, b: vanilla_rgb, on: fault_d0:rot2deg}       # does training on the faulty rig recover the loss?
   - {a: deformable_rot2, b: deformable_rgb, on: fault_d0:rot2deg}
   - {a: vanilla_sync50, b: vanilla_rgb, on: fault_d0:sync50ms}
@@ -38,7 +38,7 @@ comparisons:
   - {a: vanilla_rot2, b: vanilla_rgb, on: fault_d0:clean}
 drops:              # trained on the faulty rig: loss from the clean rig to that faulty rig, deformable vs vanilla
   - {a: deformable_rot2, b: vanilla_rot2, clean: fault_d0:clean, on: fault_d0:rot2deg,
-     claim: {paper: "Sec. III-B: deformable attention alleviates inaccurate calibration (no number given)", expect: a}}
+     claim: {paper: "Sec. IV: deformable attention alleviates inaccurate calibration (no number given)", expect: a}}
   - {a: deformable_sync50, b: vanilla_sync50, clean: fault_d0:clean, on: fault_d0:sync50ms,
-     claim: {paper: "Sec. III-B: deformable attention alleviates synchronization error (no number given)", expect: a}}
+     claim: {paper: "Sec. IV: deformable attention alleviates synchronization error (no number given)", expect: a}}
 plot: bars

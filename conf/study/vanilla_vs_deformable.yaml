@@ -3,7 +3,7 @@ order: 1               # run order of `python -m bevpr.study all` (the issue's p
 title: "Vanilla vs deformable BEV encoder, RGB and vision-LiDAR fusion (benchmark world, test region)"
 paper: tab:vpr_result
 question: >
-  Does the deformable encoder (paper Sec. III-B) beat the voxel-projection (vanilla) encoder on the same
+  Does the deformable encoder (paper Sec. IV) beat the voxel-projection (vanilla) encoder on the same
   queries, with and without LiDAR fusion? The paper reports RGB 81.3 vs 74.5 (deformable better) and fusion
   91.6 vs 92.8 (vanilla better) R@1 on NCLT.
 seeds: [0, 1, 2]
