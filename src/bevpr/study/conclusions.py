@@ -99,7 +99,7 @@ def _expected(claim: dict, a: str, b: str, robustness: bool) -> str:
 
 
 def conclusion_paragraph(comparisons: Sequence[dict], drops: Sequence[dict], runs_done: int, runs: int) -> str:
-    """The study's conclusions (Markdown paragraph); one sentence per claim, then the tally."""
+    """The study's conclusions (Markdown): the tally of its claims, then one item per claim with its numbers."""
     sentences, tally = [], {}
     for robustness, results in ((False, comparisons), (True, drops)):
         for claim, rs in _groups(results):
@@ -129,11 +129,12 @@ def conclusion_paragraph(comparisons: Sequence[dict], drops: Sequence[dict], run
         return "No claim of the paper is attached to this study's comparisons."
     n = sum(tally.values())
     summary = ", ".join(f"{k} {v}" for k, v in tally.items())
-    return (
-        f"{' '.join(sentences)} In all, of the {n} claims tested: {summary} (5% level, Holm within each table; "
-        f"{runs_done}/{runs} runs done). 'Not confirmed' means the test cannot tell the two apart on these queries "
-        "and seeds; the 95% interval bounds the difference that remains possible."
+    head = (
+        f"Of the {n} claims of the paper tested here: {summary} (5% level, Holm within each table; {runs_done}/{runs} "
+        "runs done). 'Not confirmed' means the test cannot tell the two apart on these queries and seeds; the 95% "
+        "interval bounds the difference that remains possible."
     )
+    return "\n".join([head, "", *[f"- {t}" for t in sentences]])
 
 
 def drops_markdown(drops: Sequence[dict]) -> str:

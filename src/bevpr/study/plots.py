@@ -98,7 +98,7 @@ def _faults(plt, study: Study, index: dict):
             if xs:
                 ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=arm)
         ax.set_xlabel(f"{fam} ({units[fam]})" if units.get(fam) else fam)
-        ax.set_ylabel("R@1 (%)")
+        ax.set_ylabel("R@1 (%), 95% place bootstrap")
         ax.set_ylim(0, 100)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
