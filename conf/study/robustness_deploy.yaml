@@ -18,7 +18,8 @@ fault_draws:
   draws: [0, 1, 2]
   minutes: 3.5          # estimate: db + 9 x 686 queries at ~27 ms/frame (the benchmark's inference rate);
                         # the renders of new draws are counted apart (--dry-run, budget.md)
-  zero: test:query      # level 0 of every family: the clean query session of the training's own test
+  zero: test:query      # level 0 of every family: the training's own test of the clean query session (bevpr.evaluate
+                        # of the same checkpoint reproduces it query for query: default seed 0, 539/686, 0 differ)
   units: {rotation: "sigma, deg", translation: "sigma, m", time_offset: "sigma, ms"}
   sessions:
     rot1deg: {family: rotation, level: 1, faults: {rot_sigma_deg: 1.0}}
