@@ -15,8 +15,8 @@ arms:
   deformable_rgb: {train: [+experiment=table2_deformable_rgb], minutes: 9.2, cost: "measured (default runs of 2026-12-15, seeds 1-2, bf16: 9.5 / 8.8 min)"}
   vanilla_rot2: {train: [+experiment=table2_vanilla_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 10.5}  # + its faulty query renders
   deformable_rot2: {train: [+experiment=table2_deformable_rgb, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 10.2}
-  vanilla_sync50: {train: [+experiment=table2_vanilla_rgb, +data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 10.5}
-  deformable_sync50: {train: [+experiment=table2_deformable_rgb, +data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 10.2}
+  vanilla_sync50: {train: [+experiment=table2_vanilla_rgb, ++data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 10.5}
+  deformable_sync50: {train: [+experiment=table2_deformable_rgb, ++data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 10.2}
 fault_draws:            # the evaluated query rigs, fully defined (whatever the training's query faults were)
   draws: [0]
   minutes: 1.5         # estimate: db + 3 x 686 queries at ~27 ms/frame (the benchmark's inference rate)
