@@ -228,3 +228,26 @@ def test_an_interrupted_study_stops_its_runs_in_flight(tmp_path):
     assert len(procs) == 1 and procs[0].returncode is not None and procs[0].returncode < 0  # terminated
     assert time.time() - t0 < 30 and not runner._LIVE
     assert not (items[0].run_dir / "study_run.json").exists()
+
+
+def test_render_plan_lists_each_unit_once_and_sees_the_cache(tmp_path):
+    """Draws 0 and 1 of one session are two units with the same frames (same trajectory, another rig); the
+    database's test region is listed too; a unit with its COMPLETE marker counts as cached."""
+    from bevpr.study.draws import plan_lines, render_plan
+
+    p = tmp_path / "draws.yaml"
+    p.write_text(
+        f"seeds: [0, 1]\narms:\n  a: {{train: [encoder=vanilla, data.root={tmp_path / 'data'}]}}\n"
+        "fault_draws:\n  draws: [0, 1]\n  sessions:\n"
+        "    rot2deg: {family: rotation, level: 2, faults: {rot_sigma_deg: 2.0}}\n"
+    )
+    items = expand_runs(load_study(p), tmp_path / "runs")
+    units = render_plan(items)  # 2 seeds x 2 draws read 3 units: db, rot2deg draw 0, rot2deg draw 1
+    assert [u.session for u in units] == ["db", "rot2deg", "rot2deg"] and not any(u.cached for u in units)
+    assert units[1].frames == units[2].frames > 100 and units[1].key != units[2].key
+    (units[1].path).mkdir(parents=True)
+    (units[1].path / "COMPLETE").write_text("1\n")
+    again = render_plan(items)
+    assert [u.cached for u in again] == [False, True, False]
+    frames = units[0].frames + units[2].frames
+    assert plan_lines(again)[0].startswith(f"renders (test region): 3 session units, 1 cached, 2 to render = {frames}")
