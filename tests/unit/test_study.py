@@ -3,7 +3,6 @@
 The train call is mocked (a fake executor writes the run folder a tested training leaves), so these tests run
 in about a second; tests at the end check that every committed study composes with Hydra (and on SLURM)."""
 
-import csv
 import importlib.util
 import json
 from pathlib import Path
@@ -11,42 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bevpr.reporting.run_files import QUERY_COLUMNS
 from bevpr.study.analysis import verdict
 from bevpr.study.report import write_report
 from bevpr.study.runner import budget_lines, command, run_all, run_status
 from bevpr.study.spec import STUDY_DIR, StudyError, expand_runs, list_studies, load_study
+from tests.fixtures.study_runs import write_run
 
 M = 40  # queries, each in its own 10 m place block
-
-
-def _write_run(run_dir: Path, seed: int, hits: np.ndarray, session: str = "query", x0: float = 0.0) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    with open(run_dir / "test_queries.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(QUERY_COLUMNS)
-        for i, h in enumerate(hits):
-            d = 0.5 if h else 30.0
-            w.writerow(
-                [
-                    f"{session}/{i}",
-                    session,
-                    i,
-                    x0 + 25.0 * i,
-                    0.0,
-                    0.0,
-                    "db/1;db/2;db/3;db/4;db/5",
-                    ";".join([f"{d:.3f}"] * 5),
-                    "0.1;0.2;0.3;0.4;0.5",
-                    int(h),
-                    1 if h else "",
-                    "1.0",
-                    1,
-                    "0.400",
-                ]
-            )
-    (run_dir / "config.yaml").write_text(f"seed: {seed}\ntrainer: {{precision: bf16-mixed}}\n")
-    (run_dir / "test_summary.json").write_text("{}")
 
 
 def _study(tmp_path: Path, a_hits: int, b_hits: int) -> Path:
@@ -77,7 +47,7 @@ class FakeTrain:
             (run_dir / "checkpoints" / "last.ckpt").write_bytes(b"")  # killed after an epoch
             return 1
         k = self.hits[arm]
-        _write_run(run_dir, 0, np.arange(M) < k)
+        write_run(run_dir, 0, np.arange(M) < k)
         return 0
 
 
@@ -150,17 +120,16 @@ def test_report_says_no_difference_when_the_test_does_not_reject(tmp_path):
 def test_budget_counts_a_shared_training_once(tmp_path):
     from bevpr.study.budget import budget_markdown
 
-    p = _study(tmp_path, 1, 1)
-    q = tmp_path / "tiny2.yaml"
-    q.write_text(
-        p.read_text().replace(
-            "b: {train: [encoder=deformable], minutes: 0.2}", "b: {train: [encoder=panorama], minutes: 0.5}"
-        )
-    )
+    arms = "arms:\n  a: {train: [encoder=vanilla], minutes: 6}\n  b: {train: [encoder=%s], minutes: %d}\n"
+    p, q = tmp_path / "tiny.yaml", tmp_path / "tiny2.yaml"
+    p.write_text("seeds: [0]\n" + arms % ("deformable", 12))
+    q.write_text("seeds: [0]\n" + arms % ("panorama", 30))
     text = budget_markdown([load_study(p), load_study(q)], tmp_path / "runs")
-    # tiny: a (0.1) + b (0.2); tiny2 shares a, adds its own b (0.5): 0.8 min in all
-    assert "| tiny | 2 | 0 | 2 | 0 | 0.0 |" in text and "| tiny2 | 2 | 0 | 1 | 0 | 0.0 |" in text
-    assert "about 0.0 h" in text and "| a | 0.1 | estimate | tiny, tiny2 |" in text
+    # tiny: a (6) + b (12) = 0.3 h; tiny2 shares a, adds its own b (30) = 0.5 h: 0.8 h in all
+    assert "| tiny | 2 | 0 | 2 | 0 | 0 (0 min) | 0.3 | 0.3 |" in text
+    assert "| tiny2 | 2 | 0 | 1 | 0 | 0 (0 min) | 0.5 | 0.5 |" in text
+    assert "| **all** | | | | | | **0.8** | 0.8 |" in text and "about 0.8 h" in text
+    assert "| a | 6 | estimate | tiny, tiny2 |" in text
 
 
 def test_same_model_on_two_sessions_is_paired_by_frame_and_position(tmp_path):
@@ -177,12 +146,12 @@ def test_same_model_on_two_sessions_is_paired_by_frame_and_position(tmp_path):
     )
     study = load_study(p)
     train, ev = expand_runs(study, tmp_path / "runs")
-    _write_run(train.run_dir, 0, np.arange(M) < 30)
-    _write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg")
+    write_run(train.run_dir, 0, np.arange(M) < 30)
+    write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg")
     index = run_index([train, ev])
     r = compare_sides(study, index, Side("a", "test", "query"), Side("a", "fault_d*", "rot2deg"))
     assert r["mcnemar"][0]["a_only"] == 20 and r["bootstrap"]["diff"] == pytest.approx(20 / M)
-    _write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg", x0=3.0)  # same ids, other places
+    write_run(ev.run_dir, 0, np.arange(M) < 10, session="rot2deg", x0=3.0)  # same ids, other places
     with pytest.raises(QuerySetMismatch, match="lie elsewhere"):
         compare_sides(study, index, Side("a", "test", "query"), Side("a", "fault_d*", "rot2deg"))
 

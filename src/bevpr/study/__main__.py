@@ -42,6 +42,16 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _exit_on_sigterm() -> None:
+    """SIGTERM (``kill``, a scheduler's preemption) raises SystemExit, so that the runs in flight are stopped."""
+    import signal
+
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     bad = [o for o in args.overrides if "=" not in o]
@@ -75,22 +85,28 @@ def main(argv: list[str] | None = None) -> int:
             total += new_left
             print(f"== {st.name}: {len(items)} runs, about {left:.0f} min left ({left / 60:.1f} h at {jobs} at a time)")
             print("\n".join(lines))
+            if any(it.kind == "evaluate" for it in items):
+                from bevpr.study.draws import plan_lines, render_plan
+
+                print("\n".join(plan_lines(render_plan(items))))
         if len(studies) > 1:
             print(f"== all: about {total:.0f} min ({total / 60:.1f} h) left, shared runs counted once")
         return 0
     failed = 0
+    _exit_on_sigterm()
     for st in studies:
         items = expand_runs(st, args.root, tuple(args.overrides))
         if not args.report_only:
             counts = run_all(items, args.launcher, jobs, keep_going=not args.stop_on_failure)
             failed += counts["failed"] + counts["blocked"]
+        from bevpr.study.conclusions import fmt_p
         from bevpr.study.report import write_report
 
         doc = write_report(st, items, args.results, cmd)
-        for c in doc["comparisons"]:
+        for c in [*doc["comparisons"], *doc["drops"]]:
             if "verdict" in c:
                 print(
-                    f"{st.name}: {c['verdict']} (R@1 {100 * c['bootstrap']['diff']:+.1f} points, p Holm {c['p_holm']:.3g})"
+                    f"{st.name}: {c['verdict']} (R@1 {100 * c['bootstrap']['diff']:+.1f} points, p Holm {fmt_p(c['p_holm'])})"
                 )
         print(f"{st.name}: wrote {args.results / st.name}.md, .json, .png")
     return 1 if failed else 0
