@@ -390,6 +390,48 @@ def test_torchscript_export_matches_eager(world, tmp_path, encoder):
         load_exported(tmp_path / "junk.pt")
 
 
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [*EQUIVARIANT_VANILLA, "fusion=lidar", "lidar.hidden_channels=8", "lidar.point_channels=[8,8]"],
+        [
+            "encoder=panorama",
+            "encoder.out_channels=16",
+            "datamodule.panorama_size=[16,64]",
+            "fusion=late",
+            "fusion.branch_dim=8",
+            "fusion.range_image.rows=8",
+            "fusion.range_image.cols=64",
+            "fusion.range_image.channels=[8,8]",
+        ],
+    ],
+    ids=["middle_fusion", "late_fusion"],
+)
+def test_torchscript_export_of_fusion_models_matches_eager(world, tmp_path, overrides):
+    """LiDAR fusion models export too: traced on 2 samples, the module gives the eager descriptors on 3
+    others whose valid points differ (a data-dependent scatter frozen by the trace would not)."""
+    from bevpr.inference.export import export_torchscript, input_names, load_exported
+
+    over = [*overrides, "data.max_points=1024"]
+    lz = Localizer.from_checkpoint(save_checkpoint(train_cfg(world.parent, *over), tmp_path / "f.ckpt"))
+    ds = lz.dataset(world, "query", "test")
+    first = torch.utils.data.default_collate([ds[i] for i in range(2)])
+    other = torch.utils.data.default_collate([ds[i] for i in range(2, 5)])
+    other["points_valid"][1, 200:] = False  # fewer points in one sample, none dropped in the others
+    names = input_names(lz.model)
+    assert names[-3:] == ("points", "points_valid", "T_body_lidar")
+    exported = load_exported(export_torchscript(lz.model, first, tmp_path / "fusion.pt"))
+    with torch.inference_mode():
+        eager = lz.embed(other, want_bev=False)["descriptor"]
+        d = exported(*(other[k] for k in names))[0]
+    assert d.shape == eager.shape and not torch.equal(d[0], d[1])
+    torch.testing.assert_close(d, eager, atol=1e-5, rtol=1e-4)
+    del first["points"]
+    with pytest.raises(LocalizeError, match=r"lacks \['points'\]"):
+        export_torchscript(lz.model, first, tmp_path / "never.pt")
+    assert not (tmp_path / "never.pt").exists()
+
+
 @pytest.mark.parametrize(("dx", "dy", "d_deg"), [(4.0, 0.0, 0.0), (0.0, -4.0, 0.0), (4.0, 4.0, 90.0)])
 def test_metric_pose_of_a_moved_rig_end_to_end(loc, dx, dy, d_deg):
     """Move the body frame against the cameras, T_body_cam <- T(dx, dy) R_z(d) T_body_cam: the new body

@@ -4,12 +4,16 @@
 inputs and outputs: camera models take ``images`` (B, V, 3, H, W), ``intrinsics`` (B, V, 3, 3),
 ``T_body_cam`` (B, V, 4, 4), ``image_valid`` (B, V) and return ``(descriptor (B, D), polar_bev
 (B, C, R, S), bev (B, C, X, Y))``; panorama models take ``panorama`` (B, 3, Hp, Wp) and return
-``(descriptor,)``. The file loads with ``torch.jit.load`` alone (no bevpr needed).
+``(descriptor,)``. LiDAR fusion models (``fusion=lidar``, ``fusion=late``) take three more inputs after
+those: ``points`` (B, P, 4) body frame, ``points_valid`` (B, P) bool and ``T_body_lidar`` (B, 4, 4)
+(:func:`input_names` lists them in order). The file loads with ``torch.jit.load`` alone (no bevpr needed).
 
 The deformable encoder gathers, per view, the BEV queries that view sees; traced, that gathering is
 frozen for the traced calibration, so export switches it to the calibration-independent path
-(``rebatch=False``: every query in every view, masked; the same numbers, tested). LiDAR fusion models
-are not exported (the point encoders scatter into a grid with data-dependent sizes).
+(``rebatch=False``: every query in every view, masked; the same numbers, tested). The LiDAR encoders
+scatter points into their grid through tensor ops only (boolean masks, ``torch.unique``, ``index_add``, ``scatter_reduce``),
+which the trace records as ops, so another batch size, point count or set of valid points gives the eager
+numbers (tested for middle and late fusion).
 """
 
 from __future__ import annotations
@@ -27,6 +31,13 @@ from bevpr.inference.errors import LocalizeError
 from bevpr.inference.forward import embed_outputs
 
 CAMERA_INPUTS = (keys.IMAGES, keys.INTRINSICS, keys.T_BODY_CAM, keys.IMAGE_VALID)
+LIDAR_INPUTS = (keys.POINTS, keys.POINTS_VALID, keys.T_BODY_LIDAR)
+
+
+def input_names(model: nn.Module) -> tuple[str, ...]:
+    """Batch keys of the exported module's positional inputs, in order."""
+    names = CAMERA_INPUTS if model.is_bev else (keys.PANORAMA,)
+    return names + (LIDAR_INPUTS if model.needs_lidar else ())
 
 
 class ExportedPlaceModel(nn.Module):
@@ -34,23 +45,23 @@ class ExportedPlaceModel(nn.Module):
 
     def __init__(self, model: nn.Module):
         super().__init__()
-        if model.needs_lidar:
-            raise LocalizeError("export: LiDAR fusion models are not exportable (data-dependent point scatter)")
+        self.names = input_names(model)
         self.model = copy.deepcopy(model).eval()
         if hasattr(self.model.encoder, "rebatch"):
             self.model.encoder.rebatch = False
         self.is_bev = bool(model.is_bev)
 
     def forward(self, *inputs: torch.Tensor):
+        batch = dict(zip(self.names, inputs))
         if not self.is_bev:
-            return (self.model({keys.PANORAMA: inputs[0]})["descriptor"],)
-        out = embed_outputs(self.model, dict(zip(CAMERA_INPUTS, inputs)))
+            return (self.model(batch)["descriptor"],)
+        out = embed_outputs(self.model, batch)
         return out["descriptor"], out["polar_bev"], out["bev"]
 
 
 def example_inputs(model: nn.Module, batch: dict) -> tuple[torch.Tensor, ...]:
     """The positional inputs of :class:`ExportedPlaceModel` taken from a batch (batch keys)."""
-    names = CAMERA_INPUTS if model.is_bev else (keys.PANORAMA,)
+    names = input_names(model)
     missing = [k for k in names if k not in batch]
     if missing:
         raise LocalizeError(f"export: the example batch lacks {missing} (needs {list(names)})")
