@@ -150,6 +150,30 @@ def cross_power(query: torch.Tensor, reference: torch.Tensor, whiten: float = 1.
     return cross / (cross.abs().mean(dim=(-2, -1), keepdim=True) + eps)
 
 
+_TABLE_CACHE: dict[tuple, torch.Tensor] = {}
+
+
+def _offset_table(n: int, u: int, device=None) -> torch.Tensor:
+    """(2u + 1, n) complex64: ``exp(2 pi i o f / n)`` for offsets o = -1, -1 + 1/u, ..., 1 (cells) and the
+    FFT frequencies f of a length-n axis (the inverse DFT evaluated at those offsets)."""
+    key = (n, u, device)
+    t = _TABLE_CACHE.get(key)
+    if t is None:
+        off = (torch.arange(2 * u + 1, dtype=torch.float64) - u) / u
+        f = torch.fft.fftfreq(n, d=1.0 / n).double()
+        ang = (2 * math.pi / n) * off[:, None] * f[None]
+        t = torch.polar(torch.ones_like(ang), ang).to(device=device, dtype=torch.complex64)
+        _TABLE_CACHE[key] = t
+    return t
+
+
+def _phase_ramp(k: torch.Tensor, n: int) -> torch.Tensor:
+    """(P, n) complex64 ``exp(2 pi i k f / n)``: moves the inverse DFT's origin to the (integer) peak k (P,)."""
+    f = torch.fft.fftfreq(n, d=1.0 / n).to(k.device).float()
+    ang = (2 * math.pi / n) * k.float()[:, None] * f[None]
+    return torch.polar(torch.ones_like(ang), ang)
+
+
 def _signed(k: torch.Tensor, n: int) -> torch.Tensor:
     return torch.where(k > n // 2, k - n, k)
 
@@ -180,16 +204,15 @@ def correlation_peak(cross: torch.Tensor, upsample: int = 10) -> tuple[torch.Ten
     n_side = side.sum(dim=(1, 2)).clamp(min=1)
     mean = (surf * side).sum(dim=(1, 2)) / n_side
     std = torch.sqrt((((surf - mean[:, None, None]) * side) ** 2).sum(dim=(1, 2)) / n_side).clamp(min=1e-9)
-    # local upsampled DFT on [-1, 1] cells around the integer peak (matrix products, no full padding)
+    # local upsampled DFT on [-1, 1] cells around the integer peak (matrix products, no full padding):
+    # exp(2 pi i (k + o) f / N) = exp(2 pi i k f / N) exp(2 pi i o f / N), so the per-pair part is a phase
+    # ramp on the spectrum (P, N) and the offsets' part a table (F, N) shared by all pairs
     u = int(upsample)
     off = (torch.arange(2 * u + 1, device=cross.device, dtype=torch.float32) - u) / u
-    fx = torch.fft.fftfreq(X, d=1.0 / X).to(cross.device).float()
-    fy = torch.fft.fftfreq(Y, d=1.0 / Y).to(cross.device).float()
-    ox = kx[:, None] + off  # (P, F)
+    ox = kx[:, None] + off  # (P, F) cells
     oy = ky[:, None] + off
-    ex = torch.exp(2j * math.pi * ox[..., None] * fx / X)  # (P, F, X)
-    ey = torch.exp(2j * math.pi * oy[..., None] * fy / Y)  # (P, F, Y)
-    fine = torch.einsum("pfx,pxy,pgy->pfg", ex, cross.to(ex.dtype), ey).real / (X * Y)  # (P, F, F)
+    shifted = cross * _phase_ramp(kx, X)[:, :, None] * _phase_ramp(ky, Y)[:, None, :]
+    fine = (_offset_table(X, u, cross.device) @ shifted @ _offset_table(Y, u, cross.device).T).real / (X * Y)
     Fn = fine.shape[-1]
     m = fine.flatten(1).argmax(dim=1)
     a, b = (m // Fn).clamp(1, Fn - 2), (m % Fn).clamp(1, Fn - 2)
@@ -202,11 +225,9 @@ def correlation_peak(cross: torch.Tensor, upsample: int = 10) -> tuple[torch.Ten
     return shift, peak, (peak - mean) / std
 
 
-def coarse_yaw_hypotheses(query: torch.Tensor, reference: torch.Tensor, num: int, num_rings: int, num_sectors: int):
-    """The ``num`` highest peaks (P, num) of the polar phase correlation of Cartesian BEVs (P, C, X, Y),
+def coarse_yaw_hypotheses(qp: torch.Tensor, rp: torch.Tensor, num: int):
+    """The ``num`` highest peaks (P, num) of the polar phase correlation of polar BEVs (P, C, R, S),
     as relative yaws in radians (parabola-refined) and their scores."""
-    qp = cartesian_to_polar(query.float(), num_rings, num_sectors)
-    rp = cartesian_to_polar(reference.float(), num_rings, num_sectors)
     corr = phase_correlation(qp, rp)  # (P, S); entry k: query yaw of +k sectors relative to the reference
     S = corr.shape[-1]
     is_peak = (corr >= corr.roll(1, -1)) & (corr >= corr.roll(-1, -1))
@@ -229,19 +250,12 @@ def _peak_at(q, r, w, yaw, shift, cfg):
     return correlation_peak(cross_power(_windowed(warp_bev(q, yaw, shift), w), r, cfg.whiten), cfg.upsample)
 
 
-def polar_yaw(
-    query: torch.Tensor,
-    reference: torch.Tensor,
-    num_rings: int,
-    num_sectors: int,
-    whiten: float = 0.5,
-    upsample: int = 20,
-):
-    """Relative yaw (P,) radians of Cartesian BEVs (P, C, X, Y) that share their origin: the peak of the
-    polar correlation along sectors (cross-power normalized by its magnitude to the power ``whiten``),
-    refined to 1/upsample sector by a local 1D matrix DFT and a parabola."""
-    qp = torch.fft.fft(cartesian_to_polar(query.float(), num_rings, num_sectors), dim=-1)
-    rp = torch.fft.fft(cartesian_to_polar(reference.float(), num_rings, num_sectors), dim=-1)
+def polar_yaw(qp: torch.Tensor, rp: torch.Tensor, whiten: float = 0.5, upsample: int = 20) -> torch.Tensor:
+    """Relative yaw (P,) radians of polar BEVs (P, C, R, S) of Cartesian BEVs that share their origin:
+    the peak of the polar correlation along sectors (cross-power normalized by its magnitude to the power
+    ``whiten``), refined to 1/upsample sector by a local 1D matrix DFT and a parabola."""
+    qp = torch.fft.fft(qp.float(), dim=-1)
+    rp = torch.fft.fft(rp.float(), dim=-1)
     cross = (torch.conj(qp) * rp).sum(dim=(1, 2))
     cross = cross / (cross.abs() + 1e-8) ** whiten
     S = cross.shape[-1]
@@ -250,8 +264,7 @@ def polar_yaw(
     k = torch.fft.ifft(cross, dim=-1).real.argmax(dim=-1).float()
     u = int(upsample)
     off = k[:, None] + (torch.arange(2 * u + 1, device=cross.device, dtype=torch.float32) - u) / u  # (P, F) sectors
-    f = torch.fft.fftfreq(S, d=1.0 / S).to(cross.device).float()
-    fine = (torch.exp(2j * math.pi * off[..., None] * f / S) * cross[:, None, :]).sum(-1).real  # (P, F)
+    fine = ((cross * _phase_ramp(k, S)) @ _offset_table(S, u, cross.device).T).real  # (P, F)
     m = fine.argmax(dim=1).clamp(1, 2 * u - 1)
     idx = torch.arange(len(m), device=m.device)
     frac = _parabola(fine[idx, m - 1], fine[idx, m], fine[idx, m + 1])
@@ -266,7 +279,9 @@ def _relative_pose_chunk(q: torch.Tensor, r_raw: torch.Tensor, num_sectors: int,
     q = q.float()
     idx = torch.arange(P, device=q.device)
     # 1. yaw hypotheses; each gets one translation estimate, the highest peak wins
-    yaw0, _ = coarse_yaw_hypotheses(q * w, r_raw.float() * w, int(cfg.yaw_hypotheses), cfg.num_rings, num_sectors)
+    rp = cartesian_to_polar(r_raw.float() * w, cfg.num_rings, num_sectors)  # shared by both yaw steps
+    qp = cartesian_to_polar(q * w, cfg.num_rings, num_sectors)
+    yaw0, _ = coarse_yaw_hypotheses(qp, rp, int(cfg.yaw_hypotheses))
     H = yaw0.shape[1]
     d0, peaks, _ = _peak_at(q.repeat_interleave(H, 0), r.repeat_interleave(H, 0), w, yaw0.flatten(), None, cfg)
     peaks = peaks.view(P, H)
@@ -280,9 +295,8 @@ def _relative_pose_chunk(q: torch.Tensor, r_raw: torch.Tensor, num_sectors: int,
         to_origin = torch.stack(
             [c * shift[:, 0] + s * shift[:, 1], -s * shift[:, 0] + c * shift[:, 1]], -1
         )  # R(-yaw) t
-        yaw = polar_yaw(
-            warp_bev(q, torch.zeros_like(yaw), to_origin) * w, r_raw.float() * w, cfg.num_rings, num_sectors, cfg.whiten
-        )
+        moved = warp_bev(q, torch.zeros_like(yaw), to_origin) * w
+        yaw = polar_yaw(cartesian_to_polar(moved, cfg.num_rings, num_sectors), rp, cfg.whiten)
         d, peak, psr = _peak_at(q, r, w, yaw, shift, cfg)
         shift = shift + d
     if int(cfg.iterations) == 0:
@@ -301,7 +315,7 @@ def estimate_relative_pose(
     bev_range: float,
     num_sectors: int,
     cfg: PoseConfig = PoseConfig(),
-    chunk: int = 32,
+    chunk: int = 16,
 ) -> RelativePose:
     """Relative pose ``T_c_q`` of query BEVs (P, C, X, Y) w.r.t. reference (map frame) BEVs (P, C, X, Y).
 
