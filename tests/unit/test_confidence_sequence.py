@@ -90,3 +90,30 @@ def test_hmm_keeps_the_consistent_track_and_restarts_after_a_gap():
     assert rs[3].map_rank == 0 and rs[3].position == (3.0, 0.0)
     single = SequenceConfig(window=1)  # no memory: each frame's own best peak
     assert list(filter_sequence(rs, ts, single)) == [0, 0, 0, 1, 0, 0, 0, 1, 0, 0]
+
+
+def test_apply_choice_with_fusion_keeps_the_fused_heading():
+    """Fusion averages position and heading (circular mean) of the candidates near the chosen one, as the
+    Localizer does; a later candidate far away does not count."""
+    r = result([[0.0, 0.0], [1.0, 0.0], [30.0, 0.0]], [0.5, 0.5, 0.9])
+    r.candidates["yaw"] = np.array([0.1, 0.3, 2.0])
+    apply_choice([r], np.array([0]), np.zeros(3), fuse=(1.5, 50.0))
+    assert r.position == pytest.approx((0.5, 0.0)) and r.heading == pytest.approx(0.2)
+    apply_choice([r], np.array([0]), np.zeros(3))  # no fusion: the chosen candidate's own pose
+    assert r.position == (0.0, 0.0) and r.heading == pytest.approx(0.1)
+
+
+def test_calibration_where_every_query_succeeds_learns_from_the_alternatives():
+    """Every calibration query is right (chosen candidate at the truth, high peak); the best other place
+    (10 m away, lower peak) is what a wrong re-ranking would answer: added as failures, it is ranked
+    below the right answers, and a result without another place gives no alternative."""
+    from bevpr.inference.confidence import alternative_results, calibrate
+
+    rng = np.random.default_rng(1)
+    rs = [result([[0, 0], [1, 0], [10, 0]], [p, p - 0.05, p - 0.3]) for p in rng.uniform(0.5, 0.9, 60)]
+    alts, src = alternative_results(rs + [result([[0, 0], [1, 0]], [0.5, 0.4])])
+    assert len(alts) == 60 and list(src) == list(range(60)) and alts[0].position == (10.0, 0.0)
+    assert rs[0].map_rank == 0 and rs[0].position == (0.0, 0.0)  # the originals are untouched
+    m = calibrate(rs, np.zeros((60, 2)), np.zeros(60))
+    assert m.meta["alternatives_added"] == 60 and m.meta["calibration_queries"] == 120
+    assert m.predict(rs).min() > m.predict(alts).max()

@@ -15,10 +15,17 @@ Without metric poses (panorama models) only the descriptor features exist. The m
 ``p = sigmoid(w . standardized(features) + b)`` is fitted by L2-regularized maximum likelihood
 (scipy L-BFGS) on queries labelled "within 2 m and 5 degrees" (the success thresholds); its output is a
 calibrated probability on the calibration set's distribution.
+
+A calibration region where every query succeeds (a strong model on an easy val region) has no failure
+to learn from; :func:`calibrate` then adds, per query, the answer a wrong re-ranking would have given
+(its best candidate at another place, :func:`alternative_results`), labelled by the same ground truth,
+and says so in the model's ``meta``: the scores then rank answers, their probabilities are those of that
+mixed set.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -140,3 +147,50 @@ class ConfidenceModel:
         if any(len(a) != len(names) for a in arrays):
             raise LocalizeError(f"confidence model {p}: 'mean', 'scale', 'weights' must each have {len(names)} entries")
         return cls(names, *arrays, float(d.get("bias", 0.0)), float(d.get("agree_radius", 2.0)), d.get("meta"))
+
+
+def alternative_results(results: Sequence, agree_radius: float = 2.0) -> tuple[list, np.ndarray]:
+    """Copies of pose results answering with their best other place: the highest-peak candidate whose
+    pose lies more than ``agree_radius`` metres from the chosen one's -> (copies, index (A,) of the
+    result each comes from). Results without metric candidates or without such a candidate give none."""
+    alts, src = [], []
+    for i, r in enumerate(results):  # per result: k <= a few dozen candidates
+        c = r.candidates
+        if c is None:
+            continue
+        j = int(r.map_rank)
+        far = np.hypot(c["x"] - c["x"][j], c["y"] - c["y"][j]) > agree_radius
+        if not far.any():
+            continue
+        a = int(np.argmax(np.where(far, c["peak"], -np.inf)))
+        alt = copy.copy(r)
+        alt.map_rank, alt.position = a, (float(c["x"][a]), float(c["y"][a]))
+        alt.heading, alt.relative_yaw = float(c["yaw"][a]), float(c["relative_yaw"][a])
+        alts.append(alt)
+        src.append(i)
+    return alts, np.asarray(src, np.int64)
+
+
+def calibrate(
+    results: Sequence,
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    radius: float = 2.0,
+    max_heading_deg: float = 5.0,
+    agree_radius: float = 2.0,
+) -> ConfidenceModel:
+    """:meth:`ConfidenceModel.fit` on calibration results with ground truth ``xy`` (M, 2) metres and
+    ``yaw`` (M,) radians, success = within ``radius`` and ``max_heading_deg``; when every result
+    succeeds, the :func:`alternative_results` are added (``meta["alternatives_added"]``)."""
+    from bevpr.evaluation.localization import errors, success
+
+    ok = success(*errors(results, xy, yaw), radius, max_heading_deg)
+    added = 0
+    if len(ok) and ok.all():
+        alts, src = alternative_results(results, agree_radius)
+        if len(alts):
+            alt_ok = success(*errors(alts, np.asarray(xy)[src], np.asarray(yaw)[src]), radius, max_heading_deg)
+            results, ok, added = list(results) + alts, np.concatenate([ok, alt_ok]), len(alts)
+    model = ConfidenceModel.fit(results, ok, agree_radius=agree_radius)
+    model.meta["alternatives_added"] = added
+    return model

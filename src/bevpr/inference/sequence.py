@@ -76,9 +76,9 @@ def apply_choice(
         r.map_rank = j
         r.db_yaw = float(map_yaws[int(r.db_indices[j])])
         r.position = (float(c["x"][j]), float(c["y"][j]))
-        if fuse is not None and fuse[0] > 0:
+        r.heading, r.relative_yaw = float(c["yaw"][j]), float(c["relative_yaw"][j])
+        if fuse is not None and fuse[0] > 0:  # as Localizer.localize_embedded: fused position and heading
             fx, fy, fyaw = fuse_candidates(
                 c["x"][None], c["y"][None], c["yaw"][None], c["peak"][None], np.array([j]), *fuse
             )
             r.position, r.heading = (float(fx[0]), float(fy[0])), float(fyaw[0])
-        r.heading, r.relative_yaw = float(c["yaw"][j]), float(c["relative_yaw"][j])
