@@ -1,22 +1,25 @@
 """Localization results of a checkpoint: metric pose, re-ranking, confidence, sequence filter, timings.
 
-    python experiments/localization_results.py --checkpoint /work/runs/default-seed0-oldworld \
-        --root /work/data_cache/synthetic/<world> --out experiments/localization_results.json
+    python experiments/localization_results.py --checkpoint /work/runs/final/default/seed0/checkpoints/best.ckpt \
+        --out experiments/localization_results.json
 
-One embedding pass (map: every frame of the database session; queries: the query session's val and
-test regions), then every variant from the same embeddings through :meth:`Localizer.localize_embedded`:
+Embeddings come from the resumable cache of :mod:`localization_embed` (embedded once per session and
+region; a missing one is embedded first). Maps: the ``db`` session of the checkpoint's world over the
+queries' region (val queries in the val map, test queries in the test map; as ``bevpr.evaluate``).
+Every setting is chosen on the ``query`` session's val region, then applied unchanged to test:
 
-- ``retrieval``: the top-1 map frame's position and the polar phase-correlation heading (no metric pose);
-- ``pose``: metric pose from the BEV for the top-1 candidate (no re-ranking);
-- ``pose_rerank``: metric pose for the top-k, re-ranked by the BEV correlation peak (the default);
-- ``pose_rerank_fused``: position = peak-weighted mean of the candidates near the chosen one
-  (``pose.fuse_radius_m``; radius and weight chosen on val);
-- ``pose_rerank_fused_hmm``: as above with the HMM sequence filter (``sequence=hmm``; its settings
-  chosen on val).
+- pose settings (``whiten``, ``window_taper``, ``iterations``, ``fuse_radius_m``, ``fuse_beta``): the grid
+  point with the most val queries within 2 m and 5 deg, ties broken by the smaller
+  ``median position error / 0.3 m + median heading error / 1 deg`` over correct retrievals;
+- the HMM sequence filter (``sequence=hmm``) and the translation gain likewise on val.
 
-Confidence: fitted on val (success = within 2 m and 5 deg), precision-recall on test. Timings: CPU time
-per query and stage on one thread, descriptor and pose measured interleaved in this process. Counts
-come with Wilson 95% intervals; re-ranking vs top-1 R@1 with an exact McNemar test on the same queries.
+Variants on ``query`` test: ``retrieval`` (top-1 map frame + polar heading), ``pose`` (metric pose of the
+top-1), ``pose_rerank`` (top-k re-ranked by the BEV correlation peak), ``pose_rerank_fused`` (the chosen
+default: candidates near the chosen one averaged), ``..._hmm`` and ``..._gain``. Re-ranking's effect on
+R@1 is measured on every benchmark session (exact McNemar test on the same queries). Confidence:
+fitted on val (:func:`bevpr.inference.confidence.calibrate`: where every val query succeeds, each
+query's best other place is added as the failure a wrong re-ranking would give), precision-recall on test. Timings: CPU time per query on one thread, descriptor and pose
+measured interleaved on the same test batches in this process.
 """
 
 from __future__ import annotations
@@ -24,8 +27,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import hashlib
-import io
+import itertools
 import json
 import math
 import os
@@ -36,29 +38,32 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from localization_embed import DEFAULT_CACHE, checkpoint_sha1, load_or_embed
+from localization_report import render_markdown
 
+from bevpr.data.files import atomic_write_text
 from bevpr.evaluation.localization import errors, share_at_precision, success
 from bevpr.evaluation.statistics import mcnemar_exact, wilson_interval
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.inference import Localizer
 from bevpr.inference.bev_projection import BEVProjection
 from bevpr.inference.calibration import fit_translation_gain
-from bevpr.inference.confidence import ConfidenceModel
+from bevpr.inference.confidence import calibrate
 from bevpr.inference.map import LocalizationMap
+from bevpr.inference.pose import PoseConfig
 from bevpr.inference.sequence import SequenceConfig, apply_choice, filter_sequence
 from bevpr.models.yaw import estimate_yaw
 
-
-def embed_session(loc: Localizer, root, session, region, batch_size=16):
-    ds = loc.dataset(root, session, region)
-    desc, bev, cpu = [], [], 0.0
-    for batch in loc._loader(ds, batch_size, 0):
-        t = time.process_time()
-        out = loc.embed(batch, want_bev=True)
-        cpu += time.process_time() - t
-        desc.append(out["descriptor"].cpu())
-        bev.append(out["bev"].to(torch.float16).cpu())
-    return ds, torch.cat(desc), torch.cat(bev), cpu / len(ds)
+SESSIONS = ["query", "night", "fog", "change", "reversed", "rot1deg", "rot2deg", "rot4deg"]
+SESSIONS += ["trans10cm", "trans25cm", "trans50cm", "sync20ms", "sync50ms", "sync100ms"]
+POSE_GRID = {"whiten": (0.1, 0.25, 0.5), "window_taper": (0.2, 0.3), "iterations": (1, 2)}
+FUSE_GRID = [(0.0, 0.0)] + [(r, b) for r in (1.5, 3.0) for b in (50.0, 100.0)]
+HMM_GRID = [
+    SequenceConfig(window=w, motion_sigma_m=sg, peak_weight=pw)
+    for w in (3, 5)
+    for sg in (2.0, 5.0)
+    for pw in (10.0, 30.0, 100.0)
+]
 
 
 def count(ok: np.ndarray) -> dict:
@@ -67,304 +72,261 @@ def count(ok: np.ndarray) -> dict:
     return {"k": k, "n": n, "share": k / max(n, 1), "ci95": [lo, hi]}
 
 
-def evaluate(loc, ds, desc, bev, top_k, variant, seq_cfg):
-    """Results of one variant; returns (results, cpu seconds per query of retrieval + pose)."""
-    loc.pose = None if variant == "retrieval" else loc._pose_cfg
-    loc.rerank = variant.startswith("pose_rerank")
-    results, cpu = [], 0.0
-    for s in range(0, len(desc), 16):
-        d, b = desc[s : s + 16], bev[s : s + 16].float()
-        t = time.process_time()
-        res = loc.localize_embedded(d, None, top_k, bev=b if loc.pose is not None else None)
-        cpu += time.process_time() - t
-        results += res
-    if variant == "retrieval":  # polar heading of the top-1 (the model's own polar BEVs, full channels)
-        q = cartesian_to_polar(bev.float(), loc.model.num_rings, loc.model.num_sectors)
+def make_map(loc: Localizer, e: dict, dims: int) -> LocalizationMap:
+    """The map of a cached db entry, as the map builder makes it (PCA of the first 128 frames' BEVs)."""
+    proj = BEVProjection.fit(e["bev"][:128].float(), dims)
+    m = LocalizationMap(
+        descriptors=e["descriptor"].numpy(),
+        positions=e["xy"].numpy(),
+        yaws=e["yaw"].numpy(),
+        frame_ids=e["frame_ids"].numpy(),
+        frames=e["frames"].numpy(),
+        session="db",
+        region=e["region"],
+        dataset_root=e["root"],
+        fingerprint=loc.fingerprint(),
+        bev=proj.project(e["bev"].float()).to(torch.float16).numpy(),
+        bev_projection=proj,
+    )
+    m.full_bev = e["bev"]  # for the retrieval-only polar heading
+    return m
+
+
+def localize(loc: Localizer, m: LocalizationMap, q: dict, top_k: int, pose: PoseConfig | None, rerank: bool):
+    """Results of every query of a cached entry; the retrieval variant gets the polar heading of its top-1."""
+    loc.map, loc.pose, loc.rerank = m, pose, rerank
+    results = []
+    for s in range(0, len(q["descriptor"]), 16):
+        bev = None if pose is None else q["bev"][s : s + 16].float()
+        results += loc.localize_embedded(q["descriptor"][s : s + 16], None, top_k, bev=bev)
+    if pose is None:  # polar heading of the top-1: the model's own polar resampling of the full BEVs
+        R, S = loc.model.num_rings, loc.model.num_sectors
         top1 = np.array([r.db_indices[0] for r in results])
-        ref = cartesian_to_polar(loc._full_map_bev[top1].float(), loc.model.num_rings, loc.model.num_sectors)
-        rel = estimate_yaw(q, ref).numpy().astype(np.float64)
-        for r, y in zip(results, rel):
+        rel = estimate_yaw(
+            cartesian_to_polar(q["bev"].float(), R, S), cartesian_to_polar(m.full_bev[top1].float(), R, S)
+        )
+        for r, y in zip(results, rel.numpy().astype(np.float64)):
             r.relative_yaw, r.heading = float(y), float(math.remainder(r.db_yaw + y, 2 * math.pi))
-    return results, cpu / len(desc)
+    return results
 
 
-def post_process(results, ds, m, seq_cfg=None, fuse=None):
-    """A copy of pose results with the HMM choice and / or candidate fusion applied."""
+def post_process(results, q: dict, m, seq_cfg=None, fuse=None):
+    """A copy of pose results with the HMM choice and / or candidate fusion (radius m, beta) applied."""
     res = copy.deepcopy(results)
     choice = np.array([r.map_rank for r in res])
     if seq_cfg is not None:
-        sess = ds.split.sessions[0]
-        choice = filter_sequence(res, sess.timestamps_us[ds.split.frame], seq_cfg)
-    apply_choice(res, choice, m.yaws, fuse)
+        choice = filter_sequence(res, q["timestamps_us"].numpy(), seq_cfg)
+    apply_choice(res, choice, m.yaws, None if fuse is None or fuse[0] <= 0 else fuse)
     return res
 
 
-def tune(val_results, val_ds, m, grid, make):
-    """The setting of ``grid`` with the most val queries within 2 m and 5 deg (ties: the first)."""
-    best, best_k = None, -1
-    for g in grid:
-        res = post_process(val_results, val_ds, m, **make(g))
-        pe, he = errors(res, val_ds.split.xy, val_ds.split.yaw)
-        k = int(success(pe, he).sum())
-        med = np.median(pe[pe <= 2.0]) if (pe <= 2.0).any() else np.inf
-        score = (k, -med)
-        if best is None or score > best_k:
-            best, best_k = g, score
-    return best
-
-
-def summarize_variant(results, ds, m, radius=2.0, max_head=5.0):
-    pe, he = errors(results, ds.split.xy, ds.split.yaw)
+def summarize(results, q: dict, m, radius: float = 2.0) -> dict:
+    xy, yaw = q["xy"].numpy(), q["yaw"].numpy()
+    pe, he = errors(results, xy, yaw)
     chosen = np.array([r.db_indices[r.map_rank] for r in results])
-    retrieved_ok = np.linalg.norm(m.positions[chosen] - ds.split.xy, axis=1) <= radius
     top1 = np.array([r.db_indices[0] for r in results])
-    has_match = np.linalg.norm(ds.split.xy[:, None] - m.positions[None], axis=2).min(1) <= radius
-    ok = success(pe, he, radius, max_head)
+    has_match = np.linalg.norm(xy[:, None] - m.positions[None], axis=2).min(1) <= radius
+    retrieved_ok = (np.linalg.norm(m.positions[chosen] - xy, axis=1) <= radius) & has_match
+    top1_ok = (np.linalg.norm(m.positions[top1] - xy, axis=1) <= radius) & has_match
+    ok = success(pe, he, radius, 5.0)
     med = lambda a: float(np.median(a)) if len(a) else float("nan")  # noqa: E731
     return {
         "queries": len(results),
         "queries_with_a_map_place_within_2m": int(has_match.sum()),
         "R@1_chosen_frame_within_2m": count(retrieved_ok[has_match]),
-        "R@1_descriptor_top1_within_2m": count(
-            (np.linalg.norm(m.positions[top1] - ds.split.xy, axis=1) <= radius)[has_match]
-        ),
+        "R@1_descriptor_top1_within_2m": count(top1_ok[has_match]),
         "correct_retrieval": {
+            "n": int(retrieved_ok.sum()),
             "median_position_error_m": med(pe[retrieved_ok]),
             "median_heading_error_deg": med(he[retrieved_ok]),
-            "p75_position_error_m": float(np.percentile(pe[retrieved_ok], 75)) if retrieved_ok.any() else float("nan"),
+            "p75_position_error_m": float(np.percentile(pe[retrieved_ok], 75)) if retrieved_ok.any() else math.nan,
         },
         "all": {"median_position_error_m": med(pe), "median_heading_error_deg": med(he)},
         "within_2m_5deg": count(ok),
         "_ok": ok,
-        "_retrieved_ok": retrieved_ok & has_match,
+        "_retrieved_ok": retrieved_ok,
+        "_top1_ok": top1_ok,
     }
 
 
-def render_markdown(out: dict) -> str:
-    """The results table (test region of the query session; settings chosen on val)."""
+def score(s: dict) -> tuple:
+    """Selection key on val: successes, then the errors relative to the targets (0.3 m, 1 deg)."""
+    c = s["correct_retrieval"]
+    return (s["within_2m_5deg"]["k"], -(c["median_position_error_m"] / 0.3 + c["median_heading_error_deg"] / 1.0))
 
-    def pct(c):
-        return f"{100 * c['share']:.1f}% ({c['k']}/{c['n']}, 95% CI {100 * c['ci95'][0]:.1f}-{100 * c['ci95'][1]:.1f})"
 
-    t = out["timings_cpu_ms_per_query"]
-    lines = [
-        "# Localization results",
-        "",
-        f"Command: `{out['command']}` (commit {out['commit']}). Checkpoint `{out['checkpoint']}` (epoch "
-        f"{out['checkpoint_epoch']}, sha1 {out['checkpoint_sha1']}); world `{out['world']}`. Map: every frame of "
-        f"`{out['map']['session']}` ({out['map']['frames']} frames, BEVs {out['map']['bev_dims']} PCA channels = "
-        f"{out['map']['bev_kb_per_place']:.0f} KB a place, {100 * out['map']['bev_explained_variance']:.1f}% of the "
-        "variance). Queries: the `query` session's test region; every setting chosen on its val region. "
-        f"Load average at the start {out['load_average_start'][0]:.1f} (2 shared cores), {out['threads']} torch thread(s).",
-        "",
-        "| variant (test) | R@1 (2 m) | median position error, correct retrievals | median heading error, correct | within 2 m and 5 deg | share at 90 / 95 / 99% precision |",
-        "|---|---|---|---|---|---|",
-    ]
-    for v, d in out["variants"].items():
-        x = d["test"]
-        c = x["correct_retrieval"]
-        sp = x.get("confidence", {}).get("share_within_2m_5deg_at_precision")
-        spt = " / ".join(f"{100 * sp[k]['share']:.1f}%" for k in ("0.9", "0.95", "0.99")) if sp else "-"
-        lines.append(
-            f"| {v} | {pct(x['R@1_chosen_frame_within_2m'])} | {c['median_position_error_m']:.3f} m | "
-            f"{c['median_heading_error_deg']:.2f} deg | {pct(x['within_2m_5deg'])} | {spt} |"
-        )
-    lines += [
-        "",
-        f"Descriptor R@1 of the top-1 (no re-ranking): {pct(out['variants']['pose']['test']['R@1_descriptor_top1_within_2m'])}.",
-        "",
-        f"CPU time per query (one thread, measured interleaved in one process): descriptor {t['descriptor']:.1f} ms, "
-        f"retrieval {t['retrieval']:.3f} ms, pose (top-{out.get('top_k', 5)}) {t['pose']:.2f} ms = "
-        f"{100 * t['pose_share_of_descriptor']:.1f}% of the descriptor time.",
-        "",
-        "Paired tests on the same test queries (exact McNemar): "
-        + "; ".join(
-            f"{k}: {v['a_only']} vs {v['b_only']} queries, p = {v['p']:.2g}"
-            for k, v in out["paired_tests_test"].items()
-        ),
-        "",
-        f"Settings chosen on val: `{json.dumps(out['tuned_on_val'])}`.",
-        "",
-    ]
-    return "\n".join(lines)
+def tune_pose(loc, m, q, top_k):
+    """Grid search on val -> (PoseConfig with the chosen fusion, the grid's rows)."""
+    rows, best = [], None
+    for values in itertools.product(*POSE_GRID.values()):
+        kw = dict(zip(POSE_GRID, values))
+        res = localize(loc, m, q, top_k, PoseConfig(**kw), True)
+        for r, b in FUSE_GRID:
+            s = summarize(post_process(res, q, m, fuse=(r, b)), q, m)
+            rows.append({**kw, "fuse_radius_m": r, "fuse_beta": b, "score": list(score(s))})
+            if best is None or score(s) > best[0]:
+                best = (score(s), {**kw, "fuse_radius_m": r, "fuse_beta": b if r > 0 else 50.0})
+    return PoseConfig(**best[1]), rows
+
+
+def tune_hmm(results, q, m, fuse):
+    best = None
+    for g in HMM_GRID:
+        sc = score(summarize(post_process(results, q, m, seq_cfg=g, fuse=fuse), q, m))
+        if best is None or sc > best[0]:
+            best = (sc, g)
+    return best[1]
+
+
+def timings(loc, m, q_entry, pose: PoseConfig, top_k: int, batches: int = 8) -> dict:
+    """CPU ms per query on one thread, interleaved on the same test batches: descriptor (forward with the
+    BEV), retrieval alone, retrieval + pose for the top-k."""
+    ds = loc.dataset(q_entry["root"], q_entry["session"], q_entry["region"])
+    loc.map = m
+    t = {"descriptor": 0.0, "retrieval": 0.0, "retrieval_plus_pose": 0.0}
+    n = 0
+    for i, batch in enumerate(loc._loader(ds, 16, 0)):
+        if i >= batches:
+            break
+        c = time.process_time()
+        out = loc.embed(batch, want_bev=True)
+        t["descriptor"] += time.process_time() - c
+        for key, p in (("retrieval", None), ("retrieval_plus_pose", pose)):
+            loc.pose, loc.rerank = p, p is not None
+            c = time.process_time()
+            loc.localize_embedded(out["descriptor"], None, top_k, bev=None if p is None else out["bev"])
+            t[key] += time.process_time() - c
+        n += len(out["descriptor"])
+    ms = {k: 1e3 * v / n for k, v in t.items()}
+    ms["pose"] = ms["retrieval_plus_pose"] - ms["retrieval"]
+    ms["pose_share_of_descriptor"] = ms["pose"] / ms["descriptor"]
+    ms["queries"] = n
+    return ms
+
+
+def public(s: dict) -> dict:
+    return {k: v for k, v in s.items() if not k.startswith("_")}
+
+
+def write(out: dict, path: Path) -> None:
+    atomic_write_text(path, json.dumps(out, indent=1, default=float))
+    atomic_write_text(path.with_suffix(".md"), render_markdown(out))
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--root", required=True, help="dataset root (the checkpoint's world)")
-    ap.add_argument("--map-session", default="db")
-    ap.add_argument("--query-session", default="query")
+    ap.add_argument("--sessions", nargs="+", default=SESSIONS, help="test-region sessions for the re-ranking table")
     ap.add_argument("--top-k", type=int, default=5)
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--bev-dims", type=int, default=8)
+    ap.add_argument("--cache", default=str(DEFAULT_CACHE))
     ap.add_argument("--out", default="experiments/localization_results.json")
     ap.add_argument("--render-only", action="store_true", help="rewrite the .md from an existing --out json")
     a = ap.parse_args(argv)
+    out_path = Path(a.out)
     if a.render_only:
-        Path(a.out).with_suffix(".md").write_text(render_markdown(json.loads(Path(a.out).read_text())))
+        atomic_write_text(out_path.with_suffix(".md"), render_markdown(json.loads(out_path.read_text())))
         return
-    torch.set_num_threads(a.threads)
+    torch.set_num_threads(1)
     torch.set_grad_enabled(False)
-    loc = Localizer.from_checkpoint(a.checkpoint)
-    ck_bytes = Path(loc.checkpoint_path).read_bytes()
-    ck_meta = {
-        "checkpoint_epoch": int(
-            torch.load(io.BytesIO(ck_bytes), map_location="cpu", weights_only=False).get("epoch", -1)
-        ),
-        "checkpoint_sha1": hashlib.sha1(ck_bytes).hexdigest()[:16],
-    }
-    del ck_bytes
-    loc._pose_cfg = loc.pose
     t0 = time.time()
-    mds, mdesc, mbev, map_cpu = embed_session(loc, a.root, a.map_session, None)
-    proj = BEVProjection.fit(mbev[:128].float(), 8)  # as the map builder: fitted on the first 128 frames
-    sess = mds.split.sessions[0]
-    loc.map = LocalizationMap(
-        descriptors=mdesc.numpy(),
-        positions=mds.split.xy.copy(),
-        yaws=mds.split.yaw.copy(),
-        frame_ids=np.array([sess.frames[i].frame_id for i in mds.split.frame], np.int64),
-        frames=mds.split.frame.copy(),
-        session=a.map_session,
-        region=None,
-        dataset_root=str(a.root),
-        fingerprint=loc.fingerprint(),
-        bev=proj.project(mbev.float()).to(torch.float16).numpy(),
-        bev_projection=proj,
-    )
-    loc._full_map_bev = mbev
-    queries = {r: embed_session(loc, a.root, a.query_session, r) for r in ("val", "test")}
-    seq_cfg = SequenceConfig()
+    loc = Localizer.from_checkpoint(a.checkpoint)
+    sha = checkpoint_sha1(loc.checkpoint_path)
+    ck = torch.load(loc.checkpoint_path, map_location="cpu", weights_only=False)
+    cache = Path(a.cache)
+    entry = lambda s, r: load_or_embed(loc, sha, s, r, cache)  # noqa: E731
+    maps = {r: make_map(loc, entry("db", r), a.bev_dims) for r in ("val", "test")}
+    qv, qt = entry("query", "val"), entry("query", "test")
     out = {
         "command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
         "commit": subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
         ).stdout.strip(),
         "checkpoint": loc.checkpoint_path,
-        **ck_meta,
-        "world": str(a.root),
+        "checkpoint_epoch": int(ck.get("epoch", -1)),
+        "checkpoint_sha1": sha,
+        "world": str(Path(qt["root"]).parents[1]),
         "map": {
-            "session": a.map_session,
-            "region": "all",
-            "frames": len(loc.map),
-            "bev_dims": proj.dims,
-            "bev_explained_variance": proj.explained,
-            "bev_kb_per_place": loc.map.bev[0].nbytes / 1024,
+            "session": "db",
+            "frames": {r: len(m) for r, m in maps.items()},
+            "bev_dims": maps["test"].bev_projection.dims,
+            "bev_explained_variance": maps["test"].bev_projection.explained,
+            "bev_kb_per_place": maps["test"].bev[0].nbytes / 1024,
         },
-        "pose_config": vars(loc._pose_cfg),
-        "threads": a.threads,
+        "top_k": a.top_k,
+        "threads": 1,
         "load_average_start": os.getloadavg(),
         "variants": {},
     }
+    # 1. settings on val
+    pose, grid_rows = tune_pose(loc, maps["val"], qv, a.top_k)
+    fuse = (pose.fuse_radius_m, pose.fuse_beta)
+    no_fuse = dataclasses.replace(pose, fuse_radius_m=0.0)
+    val_rerank = localize(loc, maps["val"], qv, a.top_k, no_fuse, True)
+    gain = fit_translation_gain(val_rerank, qv["xy"].numpy(), maps["val"].positions, maps["val"].yaws)
+    seq = tune_hmm(val_rerank, qv, maps["val"], fuse)
+    out["tuned_on_val"] = {"pose": dataclasses.asdict(pose), "sequence": vars(seq), "translation_gain": gain}
+    out["pose_grid_on_val"] = grid_rows
+    # 2. variants on val and test
     per = {}
-    for region in ("val", "test"):
-        ds, desc, bev, desc_cpu = queries[region]
-        for v in ("retrieval", "pose", "pose_rerank"):
-            res, cpu = evaluate(loc, ds, desc, bev, a.top_k, v, seq_cfg)
-            s = summarize_variant(res, ds, loc.map)
-            s["cpu_ms_per_query"] = {"descriptor": 1e3 * desc_cpu, "retrieval_and_pose": 1e3 * cpu}
-            per[(region, v)] = (res, ds, s)
-    # fusion and HMM settings: chosen on val only, then applied to both regions
-    # translation gain: least squares on val's correctly retrieved queries (the map frame's axes)
-    vres, vds = per[("val", "pose_rerank")][:2]
-    gain = fit_translation_gain(vres, vds.split.xy, loc.map.positions, loc.map.yaws)
-    base = loc._pose_cfg
-    loc._pose_cfg = dataclasses.replace(base, translation_gain=gain)
-    for region in ("val", "test"):
-        ds, desc, bev, desc_cpu = queries[region]
-        res, cpu = evaluate(loc, ds, desc, bev, a.top_k, "pose_rerank", seq_cfg)
-        per[(region, "pose_rerank_gain")] = (res, ds, summarize_variant(res, ds, loc.map))
-    loc._pose_cfg = base
-    fuse_grid = [(0.0, 0.0)] + [(r, b) for r in (1.5, 3.0) for b in (20.0, 50.0, 100.0)]
-    hmm_grid = [
-        SequenceConfig(window=w, motion_sigma_m=sg, peak_weight=pw)
-        for w in (3, 5)
-        for sg in (2.0, 5.0)
-        for pw in (10.0, 30.0, 100.0)
-    ]
-    tuned = {"translation_gain": gain}
-    for base_v in ("pose_rerank", "pose_rerank_gain"):
-        vres, vds = per[("val", base_v)][:2]
-        fuse = tune(vres, vds, loc.map, fuse_grid, lambda g: {"fuse": g})
-        seq = tune(vres, vds, loc.map, hmm_grid, lambda g, f=fuse: {"seq_cfg": g, "fuse": f})
-        tuned[base_v] = {"fuse_radius_m_beta": fuse, "sequence": vars(seq)}
-        for region in ("val", "test"):
-            res, ds, _ = per[(region, base_v)]
-            for v, kw in ((f"{base_v}_fused", {"fuse": fuse}), (f"{base_v}_fused_hmm", {"fuse": fuse, "seq_cfg": seq})):
-                r2 = post_process(res, ds, loc.map, **kw)
-                per[(region, v)] = (r2, ds, summarize_variant(r2, ds, loc.map))
-    out["tuned_on_val"] = tuned
-    # timings: retrieval alone vs retrieval + pose, interleaved, on the test queries
-    ds, desc, bev, desc_cpu = queries["test"]
-    tr = [evaluate(loc, ds, desc, bev, a.top_k, "retrieval", seq_cfg)[1] for _ in range(2)]
-    tp = [evaluate(loc, ds, desc, bev, a.top_k, "pose_rerank", seq_cfg)[1] for _ in range(2)]
-    retrieval_cpu = min(tr)
-    pose_cpu = min(tp)
-    out["timings_cpu_ms_per_query"] = {
-        "descriptor": 1e3 * desc_cpu,
-        "map_descriptor": 1e3 * map_cpu,
-        "retrieval_plus_pose_top_k": 1e3 * pose_cpu,
-        "retrieval": 1e3 * retrieval_cpu,
-        "pose": 1e3 * (pose_cpu - retrieval_cpu),
-        "pose_share_of_descriptor": (pose_cpu - retrieval_cpu) / desc_cpu,
-    }
-    variants = (
+    for region, m, q in (("val", maps["val"], qv), ("test", maps["test"], qt)):
+        base = {
+            "retrieval": localize(loc, m, q, a.top_k, None, False),
+            "pose": localize(loc, m, q, a.top_k, no_fuse, False),
+            "pose_rerank": localize(loc, m, q, a.top_k, no_fuse, True),
+        }
+        gained = localize(loc, m, q, a.top_k, dataclasses.replace(no_fuse, translation_gain=gain), True)
+        base["pose_rerank_fused"] = post_process(base["pose_rerank"], q, m, fuse=fuse)
+        base["pose_rerank_fused_hmm"] = post_process(base["pose_rerank"], q, m, seq_cfg=seq, fuse=fuse)
+        base["pose_rerank_fused_gain"] = post_process(gained, q, m, fuse=fuse)
+        for v, res in base.items():
+            per[(region, v)] = (res, summarize(res, q, m))
+    for v in (
         "retrieval",
         "pose",
         "pose_rerank",
         "pose_rerank_fused",
         "pose_rerank_fused_hmm",
-        "pose_rerank_gain",
-        "pose_rerank_gain_fused",
-        "pose_rerank_gain_fused_hmm",
-    )
-    for v in variants:
-        val_res, _, _ = per[("val", v)]
-        res, ds, s = per[("test", v)]
+        "pose_rerank_fused_gain",
+    ):
+        (vres, vs), (tres, ts) = per[("val", v)], per[("test", v)]
         if v != "retrieval":
-            _, val_ds, val_s = per[("val", v)]
-            cm = ConfidenceModel.fit(val_res, val_s["_ok"])
-            conf = cm.predict(res)
-            s["confidence"] = {
-                "fitted_on": f"{a.query_session}:val ({cm.meta['calibration_successes']}/{cm.meta['calibration_queries']} successes)",
+            cm = calibrate(vres, qv["xy"].numpy(), qv["yaw"].numpy())
+            ts["confidence"] = {
+                "fitted_on": f"query:val ({cm.meta['calibration_successes']}/{cm.meta['calibration_queries']} "
+                f"successes; {cm.meta['alternatives_added']} alternative answers added)",
                 "weights": dict(zip(cm.names, cm.weights.round(3).tolist())),
-                "share_within_2m_5deg_at_precision": share_at_precision(conf, s["_ok"]),
+                "share_within_2m_5deg_at_precision": share_at_precision(cm.predict(tres), ts["_ok"]),
             }
-        out["variants"][v] = {
-            "test": {k: val for k, val in s.items() if not k.startswith("_")},
-            "val": {k: val for k, val in per[("val", v)][2].items() if not k.startswith("_")},
-        }
-    a_ok = per[("test", "pose")][2]["_retrieved_ok"]
-    b_ok = per[("test", "pose_rerank")][2]["_retrieved_ok"]
-    c_ok = per[("test", "pose_rerank_fused_hmm")][2]["_retrieved_ok"]
+        out["variants"][v] = {"test": public(ts), "val": public(vs)}
+    t = lambda v: per[("test", v)][1]  # noqa: E731
     out["paired_tests_test"] = {
-        "rerank_vs_top1_R@1": mcnemar_exact(b_ok, a_ok),
-        "hmm_vs_rerank_R@1": mcnemar_exact(c_ok, b_ok),
-        "hmm_vs_no_hmm_within_2m_5deg": mcnemar_exact(
-            per[("test", "pose_rerank_fused_hmm")][2]["_ok"], per[("test", "pose_rerank_fused")][2]["_ok"]
+        "rerank_vs_top1_R@1": mcnemar_exact(t("pose_rerank")["_retrieved_ok"], t("pose")["_retrieved_ok"]),
+        "pose_vs_retrieval_within_2m_5deg": mcnemar_exact(t("pose")["_ok"], t("retrieval")["_ok"]),
+        "fused_vs_rerank_within_2m_5deg": mcnemar_exact(t("pose_rerank_fused")["_ok"], t("pose_rerank")["_ok"]),
+        "hmm_vs_no_hmm_R@1": mcnemar_exact(
+            t("pose_rerank_fused_hmm")["_retrieved_ok"], t("pose_rerank_fused")["_retrieved_ok"]
         ),
-        "fused_vs_rerank_within_2m_5deg": mcnemar_exact(
-            per[("test", "pose_rerank_fused")][2]["_ok"], per[("test", "pose_rerank")][2]["_ok"]
-        ),
+        "hmm_vs_no_hmm_within_2m_5deg": mcnemar_exact(t("pose_rerank_fused_hmm")["_ok"], t("pose_rerank_fused")["_ok"]),
     }
+    out["timings_cpu_ms_per_query"] = timings(loc, maps["test"], qt, pose, a.top_k)
+    write(out, out_path)  # the query-session results first; the per-session table follows
+    # 3. re-ranking on every benchmark session (test region), the chosen settings, confidence from query:val
+    cm = calibrate(per[("val", "pose_rerank_fused")][0], qv["xy"].numpy(), qv["yaw"].numpy())
+    out["sessions"] = {}
+    for s in a.sessions:
+        q = qt if s == "query" else entry(s, "test")
+        res = localize(loc, maps["test"], q, a.top_k, no_fuse, True)
+        fused = post_process(res, q, maps["test"], fuse=fuse)
+        sm = summarize(fused, q, maps["test"])
+        sm["rerank_vs_top1_R@1"] = mcnemar_exact(sm["_retrieved_ok"], sm["_top1_ok"])
+        sm["share_within_2m_5deg_at_precision"] = share_at_precision(cm.predict(fused), sm["_ok"])
+        out["sessions"][s] = public(sm)
+        write(out, out_path)
+        print(s, sm["R@1_descriptor_top1_within_2m"]["k"], "->", sm["R@1_chosen_frame_within_2m"]["k"], flush=True)
     out["load_average_end"] = os.getloadavg()
     out["wall_s"] = time.time() - t0
-    out["top_k"] = a.top_k
-    Path(a.out).write_text(json.dumps(out, indent=1, default=float))
-    Path(a.out).with_suffix(".md").write_text(render_markdown(json.loads(Path(a.out).read_text())))
-    print(json.dumps({k: out[k] for k in ("timings_cpu_ms_per_query", "paired_tests_test")}, indent=1, default=float))
-    for v, d in out["variants"].items():
-        t = d["test"]
-        print(
-            v,
-            "R@1",
-            t["R@1_chosen_frame_within_2m"]["share"],
-            "correct:",
-            t["correct_retrieval"],
-            "2m5deg",
-            t["within_2m_5deg"]["share"],
-            t.get("confidence", {}).get("share_within_2m_5deg_at_precision"),
-        )
+    write(out, out_path)
 
 
 if __name__ == "__main__":
