@@ -34,6 +34,7 @@ from bevpr.geometry.transforms import wrap_angle as wrap_to_pi
 from bevpr.inference.calibration import fit_translation_gain
 from bevpr.inference.checkpoint import load_checkpoint, model_fingerprint, weights_hash
 from bevpr.inference.confidence import ConfidenceModel
+from bevpr.inference.confidence import calibrate as calibrate_confidence
 from bevpr.inference.errors import CheckpointError, LocalizeError, MapMismatchError
 from bevpr.inference.index import IndexSpec
 from bevpr.inference.localizer import LocalizationResult, Localizer
@@ -77,7 +78,10 @@ def pose_config(node) -> PoseConfig | None:
     if node is None or not node.get("enabled", False):
         return None
     fields = {f for f in PoseConfig.__dataclass_fields__}
-    return PoseConfig(**{k: v for k, v in OmegaConf.to_container(node, resolve=True).items() if k in fields})
+    kw = {k: v for k, v in OmegaConf.to_container(node, resolve=True).items() if k in fields}
+    if "translation_gain" in kw:
+        kw["translation_gain"] = tuple(float(g) for g in kw["translation_gain"])
+    return PoseConfig(**kw)
 
 
 def sequence_config(node) -> SequenceConfig | None:
@@ -93,7 +97,8 @@ def _localize(loc: Localizer, root, session, region, cfg: DictConfig, seq: Seque
     )
     if seq is not None:
         sess = ds.split.sessions[0]
-        apply_choice(results, filter_sequence(results, sess.timestamps_us[ds.split.frame], seq), loc.map.yaws)
+        fuse = (loc.pose.fuse_radius_m, loc.pose.fuse_beta) if loc.pose is not None else None
+        apply_choice(results, filter_sequence(results, sess.timestamps_us[ds.split.frame], seq), loc.map.yaws, fuse)
     pos_err, head_err = errors(results, ds.split.xy, ds.split.yaw)
     return results, ds, pos_err, head_err
 
@@ -172,13 +177,13 @@ def run_localization(cfg: DictConfig) -> dict:
             raise LocalizeError(
                 f"confidence.calibrate_region={cal_region} is the query region: calibrate on another (val)"
             )
-        c_res, c_ds, c_pe, c_he = _localize(loc, query_root, cfg.query.session, cal_region, cfg, seq)
+        c_res, c_ds, _, _ = _localize(loc, query_root, cfg.query.session, cal_region, cfg, seq)
         calib = {"region": cal_region}
         if loc.pose is not None and cfg.pose.get("calibrate_gain", False):
             gain = fit_translation_gain(c_res, c_ds.split.xy, loc.map.positions, loc.map.yaws, radius)
             loc.pose = dataclasses.replace(loc.pose, translation_gain=gain)
             calib["translation_gain"] = gain  # confidence features below were measured with gain (1, 1)
-        conf_model = ConfidenceModel.fit(c_res, success(c_pe, c_he, radius, max_head))
+        conf_model = calibrate_confidence(c_res, c_ds.split.xy, c_ds.split.yaw, radius, max_head)
         calib.update(conf_model.meta or {})
     results, ds, pos_err, head_err = _localize(loc, query_root, cfg.query.session, cfg.query.region, cfg, seq)
     if conf_model is not None:

@@ -142,3 +142,35 @@ def test_translation_gain_recovers_a_known_shrinkage():
     ]
     g = fit_translation_gain(res, true, map_xy, map_yaw)
     assert g == pytest.approx((2.0, 4.0), rel=1e-9)
+
+
+def test_cli_pose_group_takes_its_defaults_from_pose_config():
+    """One default: conf/pose/bev.yaml resolves to PoseConfig()'s fields; an override still applies."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from bevpr.localize import pose_config
+
+    conf = str(Path(__file__).resolve().parents[2] / "conf")
+    base = ["checkpoint=x", "map.session=db", "query.session=query"]
+    with initialize_config_dir(conf, version_base="1.3"):
+        cfg = compose("localize", overrides=base)
+        moved = compose("localize", overrides=[*base, "pose.fuse_radius_m=0", "pose.whiten=1.0"])
+    assert pose_config(cfg.pose) == PoseConfig()
+    assert pose_config(moved.pose) == PoseConfig(fuse_radius_m=0.0, whiten=1.0)
+    assert pose_config(None) is None
+
+
+def test_pose_estimation_under_inference_mode_leaves_the_training_path_usable():
+    """The polar sampling grid is cached; first built under inference mode (localization), it must still
+    serve a later training step's backward (one process running both, as the test suite does)."""
+    from bevpr.geometry.polar import _GRID_CACHE, cartesian_to_polar
+
+    R, S = 7, 13  # a grid no other test builds
+    _GRID_CACHE.pop((R, S, torch.device("cpu"), torch.float32), None)
+    with torch.inference_mode():
+        estimate_relative_pose(torch.rand(2, 3, 16, 16), torch.rand(2, 3, 16, 16), 16.0, S, PoseConfig(num_rings=R))
+    bev = torch.rand(1, 2, 16, 16, requires_grad=True)
+    cartesian_to_polar(bev, R, S).sum().backward()
+    assert bev.grad is not None and bev.grad.abs().sum() > 0

@@ -55,7 +55,10 @@ def cartesian_to_polar(bev: torch.Tensor, num_rings: int, num_sectors: int) -> t
     key = (num_rings, num_sectors, bev.device, bev.dtype)
     grid = _GRID_CACHE.get(key)
     if grid is None:
-        grid = polar_sampling_grid(num_rings, num_sectors).to(device=bev.device, dtype=bev.dtype)
+        # a normal tensor even when first needed under torch.inference_mode (localization): an inference
+        # tensor in the cache would make every later training step's backward fail
+        with torch.inference_mode(False):
+            grid = polar_sampling_grid(num_rings, num_sectors).to(device=bev.device, dtype=bev.dtype)
         _GRID_CACHE[key] = grid
     grid = grid.expand(bev.shape[0], -1, -1, -1)
     return F.grid_sample(bev, grid, mode="bilinear", padding_mode="zeros", align_corners=False)

@@ -61,13 +61,16 @@ class PoseConfig:
         num_rings: rings of the polar BEV used for the coarse yaw (sectors: the model's S).
     """
 
+    # the defaults of the Python API and of conf/pose/bev.yaml (which reads them from here); whiten,
+    # window_taper, iterations and the fusion were chosen on the val region of the default world
+    # (experiments/localization_results.py: grid and rule; the test figures: its .md)
     yaw_hypotheses: int = 1
     upsample: int = 10
-    window_taper: float = 0.3
-    whiten: float = 0.5
+    window_taper: float = 0.2
+    whiten: float = 0.1
     iterations: int = 1
-    fuse_radius_m: float = 0.0
-    fuse_beta: float = 50.0
+    fuse_radius_m: float = 1.5
+    fuse_beta: float = 100.0
     translation_gain: tuple[float, float] = (1.0, 1.0)
     num_rings: int = 16
 
@@ -100,11 +103,12 @@ def radial_window(X: int, Y: int, taper: float, device=None, dtype=torch.float32
     key = (X, Y, float(taper), device, dtype)
     w = _WINDOW_CACHE.get(key)
     if w is None:
-        cx = (torch.arange(X, dtype=torch.float64) + 0.5) * 2.0 / X - 1.0
-        cy = (torch.arange(Y, dtype=torch.float64) + 0.5) * 2.0 / Y - 1.0
-        rad = torch.sqrt(cx[:, None] ** 2 + cy[None, :] ** 2)
-        t = ((rad - (1.0 - taper)) / max(taper, 1e-6)).clamp(0.0, 1.0)
-        w = (0.5 * (1.0 + torch.cos(math.pi * t))).to(device=device, dtype=dtype)
+        with torch.inference_mode(False):  # cached: a normal tensor, also usable outside inference mode
+            cx = (torch.arange(X, dtype=torch.float64) + 0.5) * 2.0 / X - 1.0
+            cy = (torch.arange(Y, dtype=torch.float64) + 0.5) * 2.0 / Y - 1.0
+            rad = torch.sqrt(cx[:, None] ** 2 + cy[None, :] ** 2)
+            t = ((rad - (1.0 - taper)) / max(taper, 1e-6)).clamp(0.0, 1.0)
+            w = (0.5 * (1.0 + torch.cos(math.pi * t))).to(device=device, dtype=dtype)
         _WINDOW_CACHE[key] = w
     return w
 
@@ -159,10 +163,11 @@ def _offset_table(n: int, u: int, device=None) -> torch.Tensor:
     key = (n, u, device)
     t = _TABLE_CACHE.get(key)
     if t is None:
-        off = (torch.arange(2 * u + 1, dtype=torch.float64) - u) / u
-        f = torch.fft.fftfreq(n, d=1.0 / n).double()
-        ang = (2 * math.pi / n) * off[:, None] * f[None]
-        t = torch.polar(torch.ones_like(ang), ang).to(device=device, dtype=torch.complex64)
+        with torch.inference_mode(False):  # cached: a normal tensor, also usable outside inference mode
+            off = (torch.arange(2 * u + 1, dtype=torch.float64) - u) / u
+            f = torch.fft.fftfreq(n, d=1.0 / n).double()
+            ang = (2 * math.pi / n) * off[:, None] * f[None]
+            t = torch.polar(torch.ones_like(ang), ang).to(device=device, dtype=torch.complex64)
         _TABLE_CACHE[key] = t
     return t
 
