@@ -31,8 +31,10 @@ from pathlib import Path
 
 import numpy as np
 from bench_scale_data import prepare
-from bench_scale_report import count, write_results
 from bench_scale_workers import worker_build, worker_query
+
+# bench_scale_report (scipy via bevpr.evaluation) is imported in run() only: the worker processes import
+# this module, and their resident memory must be the index's, not scipy's
 
 PACKING = {"rings": 40, "sectors": 120, "crop": 16, "channels": 1}
 INDEXES = {
@@ -75,6 +77,8 @@ def _worker(cmd: str, args, **kw) -> dict:
 
 
 def run(args) -> None:
+    from bench_scale_report import count, write_results
+
     data = Path(args.data)
     info = json.loads((data / "info.json").read_text())
     meta = np.load(data / "meta.npz")
@@ -98,7 +102,7 @@ def run(args) -> None:
     results = {
         "command": " ".join(sys.argv),
         "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip(),
-        "machine": {"cpus": os.cpucount(), "platform": platform.platform(), "faiss_threads": args.threads},
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "faiss_threads": args.threads},
         "data": info,
         "radius_m": args.radius,
         "r1_exact_real_map_only": {
