@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,3 +197,31 @@ def test_index_config_group_matches_the_spec(name):
 
     cfg = OmegaConf.to_container(OmegaConf.load(Path(__file__).parents[2] / "conf" / "index" / f"{name}.yaml"))
     assert IndexSpec.from_config(cfg).kind == name  # every key of the group is an IndexSpec field
+
+
+def _mapping_rss_kb(path) -> int:
+    """Resident KB of this process's mappings of ``path`` (/proc/self/smaps)."""
+    total, inside = 0, False
+    for line in open("/proc/self/smaps"):
+        if line[:1].isdigit() or line[:1] in "abcdef":
+            inside = line.rstrip().endswith(str(path))
+        elif inside and line.startswith("Rss:"):
+            total += int(line.split()[1])
+    return total
+
+
+@pytest.mark.skipif(not Path("/proc/self/smaps").is_file(), reason="needs Linux /proc")
+def test_rerank_reads_rows_without_mapping_the_vector_file(tmp_path):
+    """Re-ranking reads its shortlisted rows (a page-cached file mapped by a large folio per row would
+    put the whole file in resident memory): after many queries nothing of the file is resident in this
+    process, and the distances are the exact ones of the vectors."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(32768, 128)).astype(np.float32)
+    MapIndex.build(tmp_path / "i", [x], IndexSpec(kind="hnsw", hnsw_storage="pq", pq_m=16, rerank=16), progress=False)
+    idx = MapIndex.load(tmp_path / "i")
+    vec_file = next((tmp_path / "i").glob("vectors-*.f32"))
+    q = x[:300] + 0.01
+    dist, ids = idx.search(q, 5)
+    assert _mapping_rss_kb(vec_file) == 0
+    np.testing.assert_allclose(dist, np.linalg.norm(x[ids] - q[:, None], axis=-1), rtol=1e-5)
+    np.testing.assert_array_equal(idx.descriptors(ids[:3, 0]), x[ids[:3, 0]])

@@ -10,10 +10,12 @@ Three kinds (config group ``index=``, :class:`IndexSpec`):
   ``nprobe`` nearest) holding ``pq_m``-byte product-quantized codes: the least memory.
 
 Every kind returns a shortlist of ``rerank`` candidates, which is re-ranked by the exact L2 distance
-to the full float32 vectors, read from a memory-mapped file (``np.memmap``): the returned distances
-are exact, and approximation can only lose a neighbour that missed the shortlist. Pages of that file
-touched by re-ranking are handed back to the page cache (``madvise(MADV_DONTNEED)``) once more than
-``resident_budget_mb`` were touched, so resident memory stays bounded however many queries run.
+to the full float32 vectors of the map's ``vectors-*.f32`` file: the returned distances are exact,
+and approximation can only lose a neighbour that missed the shortlist. The shortlisted rows are read
+with ``os.preadv`` (through the page cache, nothing mapped), not through a memory map: on a kernel
+whose page cache holds large folios, touching one 576-byte row of a mapping maps a whole 2 MB folio
+into the process (measured: 16 rows of a 16 MB file mapped 14-16 MB), so resident memory would grow
+with the map instead of staying at the index's own.
 
 DFT descriptors (:mod:`bevpr.inference.packing`) are stored packed (144 of 256 entries a channel), with
 identical distances. On disk (one folder): ``index.json`` (metadata; written last, by rename, so a
@@ -94,14 +96,35 @@ class MapIndex:
         self.packing = DFTPacking.from_dict(meta.get("packing"))
         self.dim, self.stored_dim = int(meta["dim"]), int(meta["stored_dim"])
         self._faiss = faiss_index
-        self._touched_bytes = 0
+        self._fd: int | None = None  # opened on the first re-ranking read
         self.configure()
+
+    def __del__(self):
+        if getattr(self, "_fd", None) is not None:
+            os.close(self._fd)
+
+    def _rows(self, rows: np.ndarray) -> np.ndarray:
+        """Stored vectors (len(rows), stored_dim) float32 of map rows, read from the vector file without
+        mapping it (see the module docstring); vectors held in memory are indexed directly."""
+        rows = np.asarray(rows, np.int64).ravel()
+        name = getattr(self.vectors, "filename", None)
+        if name is None:
+            return np.asarray(self.vectors[rows], np.float32)
+        if self._fd is None:
+            self._fd = os.open(name, os.O_RDONLY)
+        out = np.empty((len(rows), self.stored_dim), np.float32)
+        row_bytes = self.stored_dim * 4
+        buf = memoryview(out).cast("B")
+        base = int(self.vectors.offset)
+        for i, r in enumerate(rows.tolist()):  # one positional read per shortlisted row (<= rerank a query)
+            os.preadv(self._fd, [buf[i * row_bytes : (i + 1) * row_bytes]], base + r * row_bytes)
+        return out
 
     def __len__(self) -> int:
         return int(self.meta["num_vectors"])
 
     def configure(self, **overrides) -> None:
-        """Change search-time settings (rerank, ef_search, nprobe, threads, resident_budget_mb) in place."""
+        """Change search-time settings (rerank, ef_search, nprobe, threads; resident_budget_mb: no effect) in place."""
         for k, v in overrides.items():
             if k not in ("rerank", "ef_search", "nprobe", "threads", "resident_budget_mb"):
                 raise ValueError(f"index: {k} is not a search-time setting")
@@ -246,8 +269,6 @@ class MapIndex:
         if verify and _sha1(vec_path) != meta["vectors_sha1"]:
             raise IndexFileError(f"index {vec_path}: sha1 differs from {INDEX_JSON} (corrupt); rebuild the index")
         vecs = np.memmap(vec_path, np.float32, "r", shape=(int(meta["num_vectors"]), int(meta["stored_dim"])))
-        if hasattr(vecs, "_mmap") and hasattr(mmap, "MADV_RANDOM"):
-            vecs._mmap.madvise(mmap.MADV_RANDOM)  # no read-ahead: re-ranking reads scattered rows
         spec = IndexSpec(**meta["spec"])
         if meta["kind"] == "flat":
             index = cls._faiss_from_vectors(spec, vecs, fit=False)
@@ -293,20 +314,16 @@ class MapIndex:
         cand = np.sort(np.where(cand < 0, np.iinfo(np.int64).max, cand), axis=1)  # row order: ties by row
         valid = cand != np.iinfo(np.int64).max
         rows = np.where(valid, cand, 0)
-        x = self.vectors[rows.ravel()].reshape(*rows.shape, self.stored_dim)
+        x = self._rows(rows).reshape(*rows.shape, self.stored_dim)
         d = np.sqrt(np.square(x - q[:, None, :]).sum(-1, dtype=np.float64)).astype(np.float32)
         d[~valid] = np.inf
         order = np.argsort(d, axis=1, kind="stable")[:, :k]
-        self._touched_bytes += x.nbytes
-        if self._touched_bytes > self.spec.resident_budget_mb * 2**20:
-            drop_resident_pages(self.vectors)
-            self._touched_bytes = 0
         idx = np.take_along_axis(np.where(valid, cand, -1), order, axis=1)
         return np.take_along_axis(d, order, axis=1), idx
 
     def descriptors(self, rows: np.ndarray) -> np.ndarray:
         """Full (len(rows), dim) float32 descriptors of map rows (unpacked when packed)."""
-        x = np.asarray(self.vectors[np.asarray(rows, np.int64)], np.float32)
+        x = self._rows(rows)
         return self.packing.unpack(x) if self.packing is not None else x
 
 

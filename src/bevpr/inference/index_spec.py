@@ -29,7 +29,8 @@ class IndexSpec:
     nlist: IVF cells (null: about 2 sqrt(N), a power of two); nprobe: cells visited per query.
     pq_m: bytes per product-quantized code (null: stored_dim / 4 rounded to a divisor); pq_nbits: 8.
     train_size: vectors sampled to train k-means / PQ. chunk_size: vectors per streamed batch.
-    threads: FAISS threads (null: FAISS's default). resident_budget_mb: re-rank pages kept mapped.
+    threads: FAISS threads (null: FAISS's default). resident_budget_mb: no effect (kept so that
+    maps saved by earlier versions load): re-ranking reads its rows and keeps nothing mapped.
     """
 
     kind: str = "flat"
