@@ -46,7 +46,12 @@ INDEXES = {
     "hnsw": {
         # M = 8, ef_construction = 32: the graph build is the costliest step here (~ M x ef_construction)
         "spec": {"kind": "hnsw", "hnsw_storage": "pq", "pq_m": 36, "hnsw_m": 8, "ef_construction": 32},
-        "sweep": [{"ef_search": e, "rerank": 64} for e in (16, 32, 64, 128, 256)],
+        "sweep": [{"ef_search": e, "rerank": r} for r in (64, 128) for e in (32, 128, 512)],
+    },
+    "hnsw_sq8": {
+        # graph distances on 8-bit scalar-quantized vectors (1 byte a dimension) instead of 36-byte PQ codes
+        "spec": {"kind": "hnsw", "hnsw_storage": "sq8", "hnsw_m": 8, "ef_construction": 32},
+        "sweep": [{"ef_search": e, "rerank": 64} for e in (16, 32, 64, 128)],
     },
 }
 
@@ -177,7 +182,7 @@ def main() -> None:
     p.add_argument("--results", default="experiments/results/bench_scale")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--single", type=int, default=300, help="queries timed one by one per setting")
-    p.add_argument("--indexes", default="flat,ivf_pq,hnsw", help="comma-separated subset of INDEXES")
+    p.add_argument("--indexes", default="flat,ivf_pq,hnsw,hnsw_sq8", help="comma-separated subset of INDEXES")
     p.add_argument("--radius", type=float, default=2.0, help="metres: a top-1 within it is correct")
     for name in ("_build", "_query"):
         p = sub.add_parser(name)
