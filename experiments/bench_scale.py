@@ -11,8 +11,8 @@ One job per module: :mod:`bench_scale_data` makes the places and queries (what t
 
 Exact search over all N places (``flat``) is the reference: "agreement" is how often an index's top-1 is
 the exact top-1, and R@1 counts a top-1 that is a real map frame within ``radius`` metres.
-Each index is built in its own process (``nice -n 5``; the builds run side by side) and queried in a
-fresh one (so resident memory is the index's), one index at a time, with FAISS on ``--threads`` threads
+Each index is built in its own process (``nice -n 5``; right before its queries, or all side by side
+first with ``--parallel-builds``) and queried in a fresh one (so resident memory is the index's), one index at a time, with FAISS on ``--threads`` threads
 and ``OMP_WAIT_POLICY=PASSIVE`` (the machine is shared). Reported per setting: single-query
 latency (median / p90 wall, mean CPU), batched latency (batches of 200), RSS (VmRSS, split into
 anonymous and file-backed pages), peak RSS, build time, agreement and R@1 with 95% Wilson intervals,
@@ -41,7 +41,7 @@ INDEXES = {
     "flat": {"spec": {"kind": "flat"}, "sweep": [{}], "single": 40},
     "ivf_pq": {
         "spec": {"kind": "ivf_pq", "nlist": 2048, "pq_m": 36, "pq_nbits": 8, "train_size": 80_000},
-        "sweep": [{"nprobe": p, "rerank": r} for r in (32, 128) for p in (4, 8, 16, 32, 64)],
+        "sweep": [{"nprobe": p, "rerank": r} for r in (32, 64, 128) for p in (8, 16, 24, 32, 64)],
     },
     "hnsw": {
         # M = 8, ef_construction = 32: the graph build is the costliest step here (~ M x ef_construction)
@@ -119,22 +119,18 @@ def run(args) -> None:
     }
     exact = None
     names = args.indexes.split(",")
-    # the builds run side by side (CPU is shared with other users: parallel processes get more of it); the
-    # queries run one index at a time, possibly while a longer build is still running (recorded per index)
-    builds = {
-        n: _start(
-            "_build",
-            args,
-            name=n,
-            index=str(Path(args.work) / f"index_{n}"),
-            config=json.dumps({**INDEXES[n], "packing": PACKING}),
-        )
-        for n in names
-    }
+
+    # by default each index is built right before its queries, so that no build competes with the timed
+    # queries; --parallel-builds runs the builds side by side (faster; recorded per index)
+    def start_build(n):
+        cfg = json.dumps({**INDEXES[n], "packing": PACKING})
+        return _start("_build", args, name=n, index=str(Path(args.work) / f"index_{n}"), config=cfg)
+
+    builds = {n: start_build(n) for n in names} if args.parallel_builds else {}
     for name in names:
         cfg = INDEXES[name]
         index_dir = str(Path(args.work) / f"index_{name}")
-        build = _finish(builds[name])
+        build = _finish(builds[name] if name in builds else start_build(name))
         build["builds_running_during_queries"] = [n for n, b in builds.items() if b[0].poll() is None]
         prefix = str(Path(args.work) / name)
         query = _worker(
@@ -184,6 +180,7 @@ def main() -> None:
     p.add_argument("--single", type=int, default=300, help="queries timed one by one per setting")
     p.add_argument("--indexes", default="flat,ivf_pq,hnsw,hnsw_sq8", help="comma-separated subset of INDEXES")
     p.add_argument("--radius", type=float, default=2.0, help="metres: a top-1 within it is correct")
+    p.add_argument("--parallel-builds", action="store_true", help="build all indexes side by side first")
     for name in ("_build", "_query"):
         p = sub.add_parser(name)
         for a in ("--data", "--index", "--report", "--config", "--sweep", "--out-prefix"):
