@@ -123,3 +123,19 @@ def test_bad_input_and_corrupt_files_are_refused(tmp_path):
         f.unlink()
     with pytest.raises(LocalizeError, match=r"map .*index-.*vectors-.*: expected 12800 bytes"):
         LocalizationMap.load(path)
+
+
+def test_row_reader_reads_memmap_rows_without_mapping_them(tmp_path):
+    """RowReader gives arr[rows] of a file-backed memmap (any offset, dtype, row shape) by positional
+    reads, and of an in-memory array by indexing; out-of-range rows are an error naming the file."""
+    from bevpr.inference.rows import RowReader
+
+    a = np.random.default_rng(0).normal(size=(50, 3, 4)).astype(np.float16)
+    path = tmp_path / "bev.f16"
+    np.save(path, a)  # .npy: data after a header, so the memmap has an offset
+    mm = np.load(str(path) + ".npy", mmap_mode="r")
+    rows = np.array([[7, 0], [49, 7]])
+    np.testing.assert_array_equal(RowReader(mm)(rows), a[rows.ravel()])
+    np.testing.assert_array_equal(RowReader(a)(rows), a[rows.ravel()])
+    with pytest.raises(IndexError, match=r"bev\.f16\.npy: rows out of range"):
+        RowReader(mm)([50])

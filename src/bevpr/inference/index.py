@@ -12,10 +12,8 @@ Three kinds (config group ``index=``, :class:`IndexSpec`):
 Every kind returns a shortlist of ``rerank`` candidates, which is re-ranked by the exact L2 distance
 to the full float32 vectors of the map's ``vectors-*.f32`` file: the returned distances are exact,
 and approximation can only lose a neighbour that missed the shortlist. The shortlisted rows are read
-with ``os.preadv`` (through the page cache, nothing mapped), not through a memory map: on a kernel
-whose page cache holds large folios, touching one 576-byte row of a mapping maps a whole 2 MB folio
-into the process (measured: 16 rows of a 16 MB file mapped 14-16 MB), so resident memory would grow
-with the map instead of staying at the index's own.
+with positional reads (:class:`bevpr.inference.rows.RowReader`), not through a memory map, so that
+resident memory stays the index's own however large the map.
 
 DFT descriptors (:mod:`bevpr.inference.packing`) are stored packed (144 of 256 entries a channel), with
 identical distances. On disk (one folder): ``index.json`` (metadata; written last, by rename, so a
@@ -40,6 +38,7 @@ import numpy as np
 
 from bevpr.inference.index_spec import IndexSpec, quiet_small_training, small_map_fallback
 from bevpr.inference.packing import DFTPacking
+from bevpr.inference.rows import RowReader
 
 __all__ = ["IndexFileError", "IndexSpec", "MapIndex", "drop_resident_pages"]
 
@@ -96,29 +95,8 @@ class MapIndex:
         self.packing = DFTPacking.from_dict(meta.get("packing"))
         self.dim, self.stored_dim = int(meta["dim"]), int(meta["stored_dim"])
         self._faiss = faiss_index
-        self._fd: int | None = None  # opened on the first re-ranking read
+        self._read = RowReader(vectors)  # re-ranking reads rows, maps nothing (bevpr.inference.rows)
         self.configure()
-
-    def __del__(self):
-        if getattr(self, "_fd", None) is not None:
-            os.close(self._fd)
-
-    def _rows(self, rows: np.ndarray) -> np.ndarray:
-        """Stored vectors (len(rows), stored_dim) float32 of map rows, read from the vector file without
-        mapping it (see the module docstring); vectors held in memory are indexed directly."""
-        rows = np.asarray(rows, np.int64).ravel()
-        name = getattr(self.vectors, "filename", None)
-        if name is None:
-            return np.asarray(self.vectors[rows], np.float32)
-        if self._fd is None:
-            self._fd = os.open(name, os.O_RDONLY)
-        out = np.empty((len(rows), self.stored_dim), np.float32)
-        row_bytes = self.stored_dim * 4
-        buf = memoryview(out).cast("B")
-        base = int(self.vectors.offset)
-        for i, r in enumerate(rows.tolist()):  # one positional read per shortlisted row (<= rerank a query)
-            os.preadv(self._fd, [buf[i * row_bytes : (i + 1) * row_bytes]], base + r * row_bytes)
-        return out
 
     def __len__(self) -> int:
         return int(self.meta["num_vectors"])
@@ -314,7 +292,7 @@ class MapIndex:
         cand = np.sort(np.where(cand < 0, np.iinfo(np.int64).max, cand), axis=1)  # row order: ties by row
         valid = cand != np.iinfo(np.int64).max
         rows = np.where(valid, cand, 0)
-        x = self._rows(rows).reshape(*rows.shape, self.stored_dim)
+        x = self._read(rows).reshape(*rows.shape, self.stored_dim)
         d = np.sqrt(np.square(x - q[:, None, :]).sum(-1, dtype=np.float64)).astype(np.float32)
         d[~valid] = np.inf
         order = np.argsort(d, axis=1, kind="stable")[:, :k]
@@ -323,7 +301,7 @@ class MapIndex:
 
     def descriptors(self, rows: np.ndarray) -> np.ndarray:
         """Full (len(rows), dim) float32 descriptors of map rows (unpacked when packed)."""
-        x = self._rows(rows)
+        x = self._read(rows).astype(np.float32, copy=False)
         return self.packing.unpack(x) if self.packing is not None else x
 
 

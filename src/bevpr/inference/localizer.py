@@ -39,6 +39,7 @@ from bevpr.inference.index import IndexSpec
 from bevpr.inference.map import LocalizationMap
 from bevpr.inference.pose import PoseConfig, compose_map_pose, estimate_relative_pose, fuse_candidates
 from bevpr.inference.result import LocalizationResult
+from bevpr.inference.rows import RowReader
 
 log = logging.getLogger(__name__)
 DEFAULT_POSE = PoseConfig()
@@ -87,6 +88,7 @@ class Localizer:
         self.pose = pose if self.is_bev else None
         self.rerank = bool(rerank)
         self.confidence = confidence
+        self._bev_reader: RowReader | None = None  # reads the candidates' BEVs without mapping the file
         enc = getattr(model, "encoder", None)
         self.bev_range = float(getattr(enc, "bev_range", (self.cfg.get("data") or {}).get("bev_range", 0.0)) or 0.0)
 
@@ -285,7 +287,9 @@ class Localizer:
         B, k = idx.shape
         rows = idx.reshape(-1)
         qb = m.bev_projection.project(bev.float().cpu())
-        ref = torch.from_numpy(np.ascontiguousarray(m.bev[rows])).float()
+        if self._bev_reader is None or self._bev_reader.arr is not m.bev:  # the map's BEVs may be a memmap
+            self._bev_reader = RowReader(m.bev)
+        ref = torch.from_numpy(self._bev_reader(rows)).float()
         rel = estimate_relative_pose(qb.repeat_interleave(k, 0), ref, self.bev_range, self.num_sectors, self.pose)
         t = rel.translation * np.asarray(self.pose.translation_gain, np.float64)
         xy, yaw = compose_map_pose(m.positions[rows], m.yaws[rows], rel.yaw, t)
