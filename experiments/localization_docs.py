@@ -100,6 +100,12 @@ def scale_summary() -> str:
             f"| {name} | {s['tag']} | {s['single_ms_median']:.3f} | {s['batched_ms_per_query']:.3f} | "
             f"{s['mem_after_mb']['VmRSS']:.0f} | {_pct(s['top1_equals_exact'])} | {r['build']['build_s']:.0f} |"
         )
+    exact = next(iter(res["indexes"].values()))["query"]["settings"][0]["r1"]["all"]
+    lines += [
+        "",
+        f"R@1 (2 m) with exact search over the real map only: {_pct(res['r1_exact_real_map_only']['all'])}; "
+        f"over all {d['places']:,} places: {_pct(exact)}.",
+    ]
     return "\n".join(lines) + "\n"
 
 
