@@ -10,10 +10,10 @@ Three kinds (config group ``index=``, :class:`IndexSpec`):
   ``nprobe`` nearest) holding ``pq_m``-byte product-quantized codes: the least memory.
 
 Every kind returns a shortlist of ``rerank`` candidates, which is re-ranked by the exact L2 distance
-to the full float32 vectors, read from a memory-mapped file (``np.memmap``): the returned distances
-are exact, and approximation can only lose a neighbour that missed the shortlist. Pages of that file
-touched by re-ranking are handed back to the page cache (``madvise(MADV_DONTNEED)``) once more than
-``resident_budget_mb`` were touched, so resident memory stays bounded however many queries run.
+to the full float32 vectors of the map's ``vectors-*.f32`` file: the returned distances are exact,
+and approximation can only lose a neighbour that missed the shortlist. The shortlisted rows are read
+with positional reads (:class:`bevpr.inference.rows.RowReader`), not through a memory map, so that
+resident memory stays the index's own however large the map.
 
 DFT descriptors (:mod:`bevpr.inference.packing`) are stored packed (144 of 256 entries a channel), with
 identical distances. On disk (one folder): ``index.json`` (metadata; written last, by rename, so a
@@ -38,6 +38,7 @@ import numpy as np
 
 from bevpr.inference.index_spec import IndexSpec, quiet_small_training, small_map_fallback
 from bevpr.inference.packing import DFTPacking
+from bevpr.inference.rows import RowReader
 
 __all__ = ["IndexFileError", "IndexSpec", "MapIndex", "drop_resident_pages"]
 
@@ -94,14 +95,14 @@ class MapIndex:
         self.packing = DFTPacking.from_dict(meta.get("packing"))
         self.dim, self.stored_dim = int(meta["dim"]), int(meta["stored_dim"])
         self._faiss = faiss_index
-        self._touched_bytes = 0
+        self._read = RowReader(vectors)  # re-ranking reads rows, maps nothing (bevpr.inference.rows)
         self.configure()
 
     def __len__(self) -> int:
         return int(self.meta["num_vectors"])
 
     def configure(self, **overrides) -> None:
-        """Change search-time settings (rerank, ef_search, nprobe, threads, resident_budget_mb) in place."""
+        """Change search-time settings (rerank, ef_search, nprobe, threads; resident_budget_mb: no effect) in place."""
         for k, v in overrides.items():
             if k not in ("rerank", "ef_search", "nprobe", "threads", "resident_budget_mb"):
                 raise ValueError(f"index: {k} is not a search-time setting")
@@ -246,8 +247,6 @@ class MapIndex:
         if verify and _sha1(vec_path) != meta["vectors_sha1"]:
             raise IndexFileError(f"index {vec_path}: sha1 differs from {INDEX_JSON} (corrupt); rebuild the index")
         vecs = np.memmap(vec_path, np.float32, "r", shape=(int(meta["num_vectors"]), int(meta["stored_dim"])))
-        if hasattr(vecs, "_mmap") and hasattr(mmap, "MADV_RANDOM"):
-            vecs._mmap.madvise(mmap.MADV_RANDOM)  # no read-ahead: re-ranking reads scattered rows
         spec = IndexSpec(**meta["spec"])
         if meta["kind"] == "flat":
             index = cls._faiss_from_vectors(spec, vecs, fit=False)
@@ -293,20 +292,16 @@ class MapIndex:
         cand = np.sort(np.where(cand < 0, np.iinfo(np.int64).max, cand), axis=1)  # row order: ties by row
         valid = cand != np.iinfo(np.int64).max
         rows = np.where(valid, cand, 0)
-        x = self.vectors[rows.ravel()].reshape(*rows.shape, self.stored_dim)
+        x = self._read(rows).reshape(*rows.shape, self.stored_dim)
         d = np.sqrt(np.square(x - q[:, None, :]).sum(-1, dtype=np.float64)).astype(np.float32)
         d[~valid] = np.inf
         order = np.argsort(d, axis=1, kind="stable")[:, :k]
-        self._touched_bytes += x.nbytes
-        if self._touched_bytes > self.spec.resident_budget_mb * 2**20:
-            drop_resident_pages(self.vectors)
-            self._touched_bytes = 0
         idx = np.take_along_axis(np.where(valid, cand, -1), order, axis=1)
         return np.take_along_axis(d, order, axis=1), idx
 
     def descriptors(self, rows: np.ndarray) -> np.ndarray:
         """Full (len(rows), dim) float32 descriptors of map rows (unpacked when packed)."""
-        x = np.asarray(self.vectors[np.asarray(rows, np.int64)], np.float32)
+        x = self._read(rows).astype(np.float32, copy=False)
         return self.packing.unpack(x) if self.packing is not None else x
 
 
