@@ -174,3 +174,47 @@ def test_pose_estimation_under_inference_mode_leaves_the_training_path_usable():
     bev = torch.rand(1, 2, 16, 16, requires_grad=True)
     cartesian_to_polar(bev, R, S).sum().backward()
     assert bev.grad is not None and bev.grad.abs().sum() > 0
+
+
+def _t_true(pc, yc, pq):
+    d = np.asarray(pq, float) - np.asarray(pc, float)
+    return np.stack([np.cos(yc) * d[:, 0] + np.sin(yc) * d[:, 1], -np.sin(yc) * d[:, 0] + np.cos(yc) * d[:, 1]], -1)
+
+
+def test_default_estimator_recovers_sub_cell_offsets(scene):
+    """The default PoseConfig (one yaw hypothesis, one iteration) on offsets of a fraction of a 2 m cell,
+    the regime of a query next to its map frame: every offset recovered to 0.1 m (1/20 cell), heading to
+    0.5 deg, and no shrinkage (the estimate projected on the true offset is on average 0.95-1.05 of it)."""
+    lm, ft = scene
+    pc = np.zeros((5, 2))
+    yc = np.array([0.0, 0.4, -1.2, 2.5, 3.0])
+    off = np.array([[0.3, 0.0], [0.0, -0.45], [0.7, -0.5], [-0.35, 0.9], [-0.6, -0.25]])  # metres, map axes
+    dyaw = np.radians([0.0, 1.5, -2.0, 3.0, -0.7])
+    Q = torch.stack([render(lm, ft, pc[i] + off[i], yc[i] + dyaw[i]) for i in range(5)])
+    C = torch.stack([render(lm, ft, pc[i], yc[i]) for i in range(5)])
+    rel = estimate_relative_pose(Q, C, R_M, 120)
+    t = _t_true(pc, yc, pc + off)
+    err = np.linalg.norm(rel.translation - t, axis=1)
+    assert np.all(err < 0.1), err
+    assert np.all(wrap_deg(rel.yaw - dyaw) < 0.5)
+    along = (rel.translation * t).sum(1) / (t**2).sum(1)
+    assert abs(along.mean() - 1.0) < 0.05, along
+
+
+def test_an_image_independent_pattern_pulls_the_shift_towards_zero(scene):
+    """A pattern fixed to the BEV grid (the same in query and map frame, as a learned BEV's
+    image-independent part) correlates best at zero shift: added to both BEVs it shrinks the estimate
+    of a 1.2 m offset to 0.5-0.85 of its length, while the scene alone gives it within 0.1 m. This is the
+    mechanism behind the measured shrinkage of the default model (experiments/localization_pose_bias.json)."""
+    lm, ft = scene
+    off = np.array([[1.2, 0.0], [0.0, 1.2], [-0.85, 0.85]])
+    Q = torch.stack([render(lm, ft, off[i], 0.0) for i in range(3)])
+    C = torch.stack([render(lm, ft, (0.0, 0.0), 0.0) for _ in range(3)])
+    g = torch.Generator().manual_seed(3)
+    pattern = torch.nn.functional.avg_pool2d(torch.randn(1, Q.shape[1], X, X, generator=g), 5, 1, 2)
+    pattern = pattern * 0.5 * Q.std() / pattern.std()  # ~20% of the energy, as in the default model
+    clean = estimate_relative_pose(Q, C, R_M, 120).translation
+    biased = estimate_relative_pose(Q + pattern, C + pattern, R_M, 120).translation
+    assert np.all(np.linalg.norm(clean - off, axis=1) < 0.1)
+    along = (biased * off).sum(1) / (off**2).sum(1)
+    assert np.all((along > 0.5) & (along < 0.85)), along
