@@ -1,8 +1,8 @@
 """Regenerate the measured figures of docs/localization.md and docs/maps.md from the committed results.
 
 Each block sits between ``<!-- loc: NAME -->`` and ``<!-- /loc -->``; NAME is one of ``pose_summary``
-and ``rerank_sessions`` (experiments/localization_results.json) or ``scale_summary``
-(experiments/results/bench_scale.json). A missing results file renders as a line saying so.
+and ``rerank_sessions`` (experiments/localization_results.json), ``pose_bias``
+(experiments/localization_pose_bias.json) or ``scale_summary`` (experiments/results/bench_scale.json). A missing results file renders as a line saying so.
 
     python experiments/localization_docs.py [--check]     # --check: exit 1 when a doc is out of date
 """
@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "docs" / "localization.md", ROOT / "docs" / "maps.md"]
 LOC = ROOT / "experiments" / "localization_results.json"
 SCALE = ROOT / "experiments" / "results" / "bench_scale.json"
+BIAS = ROOT / "experiments" / "localization_pose_bias.json"
 BLOCK = re.compile(r"(<!-- loc: (?P<name>\w+) -->\n)(?P<body>.*?)(<!-- /loc -->)", re.S)
 
 
@@ -76,6 +77,56 @@ def rerank_sessions() -> str:
     return "\n".join(lines) + "\n"
 
 
+def pose_bias() -> str:
+    res = _load(BIAS)
+    if res is None:
+        return f"(no {BIAS.relative_to(ROOT)})\n"
+    f2 = lambda v: f"{v[0]:.2f} / {v[1]:.2f}"  # noqa: E731
+    lines = [
+        f"Measured (`{res['command']}`; default `PoseConfig`; translation in the map frame's body axes, "
+        "forward / left):",
+        "",
+        "| pairs | n | median error | slope of estimate on truth | LS gain truth on estimate | "
+        "estimate along the true offset (median, offsets > 0.25 m) | median signed error |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    rows = [
+        ("val", "query_vs_nearest_db", "val: query vs its nearest db frame"),
+        ("val", "query_vs_nearest_db_minus_1.0_pattern", "val: same, image-independent pattern removed"),
+        ("val", "db_i_vs_i_plus_1", "val: db frame i vs i + 1 (offset ~1 m forward)"),
+        ("test", "query_vs_nearest_db", "test: query vs its nearest db frame"),
+    ]
+    for region, key, label in rows:
+        x = res[region][key]
+        lines.append(
+            f"| {label} | {x['pairs']} | {x['median_error_m']:.3f} m | {f2(x['slope_est_on_true_inliers'])} | "
+            f"{f2(x['lsq_gain_true_on_est_inliers'])} | {x['median_ratio_along_true_offset_above_0.25m']:.2f} | "
+            f"{x['median_signed_error_m'][0]:+.3f} / {x['median_signed_error_m'][1]:+.3f} m |"
+        )
+    v, t = res["val"], res["test"]
+    pv, pt = (
+        v["nearest_db_frame_distance_percentiles_25_50_75_90_m"],
+        t["nearest_db_frame_distance_percentiles_25_50_75_90_m"],
+    )
+    lines += [
+        "",
+        f"Distance of a query to its nearest map frame (25 / 50 / 75 / 90%): val {' / '.join(f'{d:.2f}' for d in pv)} m, "
+        f"test {' / '.join(f'{d:.2f}' for d in pt)} m. Share of the map BEVs' energy in the per-cell mean "
+        f"(image-independent pattern): val {100 * v['pattern_energy_share']:.0f}%, test {100 * t['pattern_energy_share']:.0f}%.",
+        "",
+        "Alternatives on val (median position error of correct retrievals, re-ranked and fused as the default):",
+        "",
+        "| variant | correct retrievals | median position error | median heading error |",
+        "|---|---|---|---|",
+    ]
+    for name, x in v["pipeline_alternatives"].items():
+        lines.append(
+            f"| {name} | {x['correct_retrievals']} | {x['median_position_error_m']:.3f} m | "
+            f"{x['median_heading_error_deg']:.2f} deg |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def scale_summary() -> str:
     res = _load(SCALE)
     if res is None:
@@ -109,7 +160,12 @@ def scale_summary() -> str:
     return "\n".join(lines) + "\n"
 
 
-BUILDERS = {"pose_summary": pose_summary, "rerank_sessions": rerank_sessions, "scale_summary": scale_summary}
+BUILDERS = {
+    "pose_summary": pose_summary,
+    "rerank_sessions": rerank_sessions,
+    "pose_bias": pose_bias,
+    "scale_summary": scale_summary,
+}
 
 
 def render(text: str) -> str:
