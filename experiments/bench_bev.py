@@ -231,7 +231,9 @@ def profile_stage(fn, path: Path, repeats: int = 2) -> str:
     except ImportError:  # pragma: no cover - dev extra
         return "pyinstrument not installed (pip install -e '.[dev]')"
     prof = Profiler(interval=0.002)
-    with torch.inference_mode():
+    # the stored features are in the default precision's dtype: call the encoder as the model does
+    amp = torch.autocast("cpu", dtype=torch.bfloat16, enabled=DEFAULT_PRECISION == "bf16-mixed")
+    with torch.inference_mode(), amp:
         fn()
         prof.start()
         for _ in range(repeats):
