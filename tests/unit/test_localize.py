@@ -49,6 +49,18 @@ EQUIVARIANT_VANILLA = [
     "aggregator.crop=8",
 ]
 
+# a small panorama + late-fusion (range image) model, shared by the fusion localization and export tests
+LATE_FUSION = [
+    "encoder=panorama",
+    "encoder.out_channels=16",
+    "datamodule.panorama_size=[16,64]",
+    "fusion=late",
+    "fusion.branch_dim=8",
+    "fusion.range_image.rows=8",
+    "fusion.range_image.cols=64",
+    "fusion.range_image.channels=[8,8]",
+]
+
 
 def train_cfg(data_root, *overrides):
     over = [
@@ -327,16 +339,7 @@ def test_cli_config_writes_outputs_and_reuses_the_map(ckpt, world, tmp_path, cap
             "lidar.point_channels=[8,8]",
             "data.max_points=1024",
         ],
-        [
-            "encoder=panorama",
-            "encoder.out_channels=16",
-            "datamodule.panorama_size=[16,64]",
-            "fusion=late",
-            "fusion.branch_dim=8",
-            "fusion.range_image.rows=8",
-            "fusion.range_image.cols=64",
-            "fusion.range_image.channels=[8,8]",
-        ],
+        LATE_FUSION,
     ],
     ids=["middle_fusion", "late_fusion"],
 )
@@ -394,16 +397,7 @@ def test_torchscript_export_matches_eager(world, tmp_path, encoder):
     "overrides",
     [
         [*EQUIVARIANT_VANILLA, "fusion=lidar", "lidar.hidden_channels=8", "lidar.point_channels=[8,8]"],
-        [
-            "encoder=panorama",
-            "encoder.out_channels=16",
-            "datamodule.panorama_size=[16,64]",
-            "fusion=late",
-            "fusion.branch_dim=8",
-            "fusion.range_image.rows=8",
-            "fusion.range_image.cols=64",
-            "fusion.range_image.channels=[8,8]",
-        ],
+        LATE_FUSION,
     ],
     ids=["middle_fusion", "late_fusion"],
 )
