@@ -1,16 +1,17 @@
 #!/bin/bash
-# Copy the small files of finished study runs (config, test tables and summaries, run record, train log)
-# from a study root (default outputs/studies) into experiments/results/runs/studies, so that
+# Copy the small files of finished study runs (config, test tables and summaries, run record, train log) from a
+# study root (default outputs/studies) into experiments/results/runs/studies, so that
 #   python -m bevpr.study NAME --report-only --root experiments/results/runs/studies
-# regenerates the committed report without the checkpoints.
+# regenerates the committed report without the checkpoints. Trainings (ARM/seedN) and their evaluations
+# (ARM/seedN/eval/EVALUATION) are both archived; a run counts once it holds its test files (written last).
 set -euo pipefail
 src=${1:-outputs/studies}
 dst=${2:-experiments/results/runs/studies}
-for run in "$src"/*/seed*; do
-  [ -f "$run/test_summary.json" ] && [ -f "$run/test_queries.csv" ] || continue
+find "$src" -name test_summary.json -path '*/seed*' -printf '%h\n' | sort | while read -r run; do
+  [ -f "$run/test_queries.csv" ] || continue
   out="$dst/${run#"$src"/}"
   mkdir -p "$out"
-  for f in config.yaml test_metrics.json test_queries.csv test_summary.json study_run.json train.log data_wait.json; do
+  for f in config.yaml test_metrics.json test_queries.csv test_summary.json study_run.json train.log evaluate.log data_wait.json; do
     [ -f "$run/$f" ] && cp "$run/$f" "$out/$f"
   done
 done
