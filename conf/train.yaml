@@ -47,6 +47,13 @@ datamodule:
     color_jitter: {brightness: 0.3, contrast: 0.3, saturation: 0.3}
     erase_p: 0.3
     random_yaw: true       # exact body-frame yaw (docs/design.md); panorama: whole-column roll
+    rig:                   # other rigs than the training rig (bevpr.data.rig_augment; BEV encoders; off by default)
+      enabled: false
+      camera_dropout_p: 0.0        # per camera; at least one camera kept
+      zoom: [1.0, 1.0]             # focal-length factor s ~ U(min, max), s >= 1: crop 1/s + resize, K adjusted
+      mount_rot_sigma_deg: 0.0     # camera turned about its optical centre (roll, pitch, yaw ~ N(0, sigma)): exact warp
+      calib_rot_sigma_deg: 0.0     # recorded T_body_cam rotated (image unchanged): calibration error
+      calib_trans_sigma_m: 0.0     # recorded T_body_cam shifted (body frame, per axis)
   seed: ${seed}
   persistent_workers: true
   pin_memory: false

@@ -28,6 +28,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from bevpr.data.augment import CameraAugment
 from bevpr.data.format import PlaceDatasetError, read_dataset
 from bevpr.data.place_dataset import PlaceDataset, Split, eval_split, positives_within, train_split
+from bevpr.data.rig_augment import RigAugment
 from bevpr.data.sampler import PositivePairBatchSampler
 
 log = logging.getLogger(__name__)
@@ -113,7 +114,8 @@ class PlaceDataModule(L.LightningDataModule):
     image_size: (H, W) to resize camera images to, None for the stored size.
     panorama_size: (Hp, Wp) of the panorama (input="panorama").
     panorama_elevation_deg: (min, max) degrees, or None (from the rig).
-    augment: {color_jitter: {brightness, contrast, saturation}, erase_p, random_yaw} (training only).
+    augment: {enabled, color_jitter: {brightness, contrast, saturation}, erase_p, random_yaw, rig: {enabled, ...}}
+        (training only; ``rig``: :class:`~bevpr.data.rig_augment.RigAugment`, off unless ``rig.enabled``).
     seed: sampler / augmentation seed.
     root: dataset root override (default: from ``data``).
     """
@@ -232,6 +234,7 @@ class PlaceDataModule(L.LightningDataModule):
             camera_augment=aug,
             random_yaw=bool(train and self.augment.get("enabled", True) and self.augment.get("random_yaw", True)),
             seed=self.seed,
+            rig_augment=RigAugment.from_config(self.augment.get("rig")) if train and aug is not None else None,
         )
 
     def dataset(self, split: Split, train: bool = False) -> PlaceDataset:

@@ -26,6 +26,8 @@ from bevpr.data import keys
 from bevpr.data.augment import CameraAugment, rotate_body_frame
 from bevpr.data.format import PlaceDatasetError, Session, read_image
 from bevpr.data.panorama import get_projector, roll_for_yaw, yaw_to_columns
+from bevpr.data.rig_augment import RigAugment
+from bevpr.errors import ConfigError
 from bevpr.geometry.camera import resize_intrinsics
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -153,6 +155,8 @@ class PlaceDataset(Dataset):
         load_scans: put ``points`` (max_points, 4) and ``points_valid`` in the sample.
         camera_augment: per-camera photometric augmentation (training only) or None.
         random_yaw: rotate the body frame by a uniform random yaw in [-pi, pi) (training only).
+        rig_augment: per-camera rig augmentation (:mod:`bevpr.data.rig_augment`, training only) or None;
+            camera images only (not with a panorama).
         seed: base seed of the per-sample generators when no sample seed is given.
     """
 
@@ -168,6 +172,7 @@ class PlaceDataset(Dataset):
         camera_augment: CameraAugment | None = None,
         random_yaw: bool = False,
         seed: int = 0,
+        rig_augment: RigAugment | None = None,
     ):
         self.split = split
         self.want_images = want_images
@@ -180,6 +185,12 @@ class PlaceDataset(Dataset):
         self.camera_augment = camera_augment
         self.random_yaw = random_yaw
         self.seed = int(seed)
+        if rig_augment is not None and panorama_hw is not None:
+            raise ConfigError(
+                "datamodule.augment.rig: the rig augmentation works on camera images (BEV encoders), not on the "
+                "panorama (encoder=panorama); set datamodule.augment.rig.enabled=false"
+            )
+        self.rig_augment = rig_augment
         self.num_views = max(len(s.calibration.cameras) for s in split.sessions)
         # calibration, once per session: K for the output size, T_body_cam, output size
         self._calib = []
@@ -237,8 +248,11 @@ class PlaceDataset(Dataset):
         imgs = [im.astype(np.float32) * np.float32(1.0 / 255.0) for im in raw]
         if self.camera_augment is not None:
             imgs = [self.camera_augment.jitter(im, rng) for im in imgs]
-        sample: dict[str, torch.Tensor] = {}
         V = len(imgs)
+        kept = None
+        if self.rig_augment is not None:  # after the calibration lookup: per-sample K, T_body_cam, views kept
+            imgs, Ks, Ts, kept = self.rig_augment.apply(imgs, Ks, Ts, rng)
+        sample: dict[str, torch.Tensor] = {}
         if self.panorama_hw is not None:
             proj = get_projector(Ks, Ts, hw, self.panorama_hw, self.panorama_elev)
             pano = proj(imgs)  # (Hp, Wp, 3) in [0, 1], unseen 0
@@ -252,6 +266,8 @@ class PlaceDataset(Dataset):
         if self.want_images:
             arr = np.zeros((self.num_views, 3, hw[0], hw[1]), np.float32)
             for v, im in enumerate(imgs):
+                if kept is not None and not kept[v]:
+                    continue  # a dropped camera: zeros, image_valid False
                 x = ((im - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)
                 if self.camera_augment is not None:
                     x = self.camera_augment.erase(np.ascontiguousarray(x), rng)
@@ -260,7 +276,7 @@ class PlaceDataset(Dataset):
             T_pad = np.tile(np.eye(4, dtype=np.float32), (self.num_views, 1, 1))
             K_pad[:V], T_pad[:V] = Ks, T_out
             valid = np.zeros(self.num_views, bool)
-            valid[:V] = True
+            valid[:V] = True if kept is None else kept
             sample[keys.IMAGES] = torch.from_numpy(arr)
             sample[keys.INTRINSICS] = torch.from_numpy(K_pad)
             sample[keys.T_BODY_CAM] = torch.from_numpy(T_pad)
