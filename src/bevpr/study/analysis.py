@@ -219,64 +219,68 @@ def compare_drop(study: Study, index: dict, d: Drop, n: int = 1, n_boot: int = 1
     return out
 
 
+def _worded(diff: float, p_holm: float, alpha: float, a_wins: str, b_wins: str, neither: str) -> str:
+    """The wording of one Holm-adjusted paired test: who is ahead only where p_holm <= alpha."""
+    if p_holm <= alpha and diff > 0:
+        return a_wins
+    if p_holm <= alpha and diff < 0:
+        return b_wins
+    return neither
+
+
 def drop_verdict(a: str, b: str, diff: float, p_holm: float, alpha: float = ALPHA) -> str:
     """Wording of a robustness comparison (diff = A's change - B's change, from the Holm-adjusted test)."""
-    if p_holm <= alpha and diff > 0:
-        return f"{a} loses less than {b}"
-    if p_holm <= alpha and diff < 0:
-        return f"{b} loses less than {a}"
-    return f"no significant difference in loss between {a} and {b}"
+    return _worded(
+        diff,
+        p_holm,
+        alpha,
+        f"{a} loses less than {b}",
+        f"{b} loses less than {a}",
+        f"no significant difference in loss between {a} and {b}",
+    )
 
 
-def drops(study: Study, index: dict, n: int = 1, n_boot: int = 10000, alpha: float = ALPHA) -> list[dict]:
-    """Every robustness comparison of the study, Holm-adjusted over the finished ones (their own table)."""
+def verdict(a: str, b: str, diff: float, p_holm: float, alpha: float = ALPHA) -> str:
+    """The only wording a table uses for a comparison (from the Holm-adjusted paired test)."""
+    return _worded(
+        diff, p_holm, alpha, f"{a} beats {b}", f"{b} beats {a}", f"no significant difference between {a} and {b}"
+    )
+
+
+def _holm_table(entries, compute, word, alpha: float) -> list[dict]:
+    """One table of paired tests: ``compute(entry)`` per entry (None or a query-set mismatch: reported as
+    missing), the paper's claim attached, then the bootstrap p-values Holm-adjusted over the finished entries
+    and each verdict worded by ``word(a, b, diff, p_holm, alpha)``."""
     out = []
-    for d in study.drops:
+    for e in entries:
         try:
-            r = compare_drop(study, index, d, n, n_boot)
-        except QuerySetMismatch as e:
-            r = {"a": d.a.text, "b": d.b.text, "missing": True, "error": str(e)}
-        r = r if r is not None else {"a": d.a.text, "b": d.b.text, "missing": True}
+            r = compute(e)
+        except QuerySetMismatch as err:  # reported in the table, not a dead report
+            r = {"a": e.a.text, "b": e.b.text, "missing": True, "error": str(err)}
+        r = r if r is not None else {"a": e.a.text, "b": e.b.text, "missing": True}
         r["claim"] = (
-            None if d.claim is None else {"paper": d.claim.paper, "expect": d.claim.expect, "entry": d.claim.entry}
+            None if e.claim is None else {"paper": e.claim.paper, "expect": e.claim.expect, "entry": e.claim.entry}
         )
         out.append(r)
     done = [r for r in out if not r.get("missing")]
     for r, p in zip(done, holm([r["bootstrap"]["p"] for r in done]) if done else []):
         r["p_holm"] = float(p)
-        r["verdict"] = drop_verdict(r["a"], r["b"], r["bootstrap"]["diff"], r["p_holm"], alpha)
+        r["verdict"] = word(r["a"], r["b"], r["bootstrap"]["diff"], r["p_holm"], alpha)
     return out
 
 
-def verdict(a: str, b: str, diff: float, p_holm: float, alpha: float = ALPHA) -> str:
-    """The only wording a table uses for a comparison (from the Holm-adjusted paired test)."""
-    if p_holm <= alpha and diff > 0:
-        return f"{a} beats {b}"
-    if p_holm <= alpha and diff < 0:
-        return f"{b} beats {a}"
-    return f"no significant difference between {a} and {b}"
+def drops(study: Study, index: dict, n: int = 1, n_boot: int = 10000, alpha: float = ALPHA) -> list[dict]:
+    """Every robustness comparison of the study, Holm-adjusted over the finished ones (their own table)."""
+    return _holm_table(study.drops, lambda d: compare_drop(study, index, d, n, n_boot), drop_verdict, alpha)
 
 
 def comparisons(study: Study, index: dict, n: int = 1, n_boot: int = 10000, alpha: float = ALPHA) -> list[dict]:
     """Every comparison of the study with its Holm-adjusted p (over the finished comparisons) and verdict."""
-    out = []
-    for c in study.comparisons:
-        try:
-            r = compare_sides(study, index, c.a, c.b, n, n_boot)
-        except QuerySetMismatch as e:  # reported in the table, not a dead report
-            r = {"a": c.a.text, "b": c.b.text, "missing": True, "error": str(e)}
-        r = r if r is not None else {"a": c.a.text, "b": c.b.text, "missing": True}
-        r["claim"] = (
-            None if c.claim is None else {"paper": c.claim.paper, "expect": c.claim.expect, "entry": c.claim.entry}
-        )
-        out.append(r)
-    done = [r for r in out if not r.get("missing")]
-    if done:
-        for r, p in zip(done, holm([r["bootstrap"]["p"] for r in done])):
-            r["p_holm"] = float(p)
+    out = _holm_table(study.comparisons, lambda c: compare_sides(study, index, c.a, c.b, n, n_boot), verdict, alpha)
+    for r in out:
+        if "p_holm" in r:
             sig = sum(m["p"] <= alpha for m in r["mcnemar"])
             r["mcnemar_significant"] = f"{sig}/{len(r['mcnemar'])}"
-            r["verdict"] = verdict(r["a"], r["b"], r["bootstrap"]["diff"], r["p_holm"], alpha)
     return out
 
 
