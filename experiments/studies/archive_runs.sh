@@ -11,7 +11,7 @@ find "$src" -name test_summary.json -path '*/seed*' -printf '%h\n' | sort | whil
   [ -f "$run/test_queries.csv" ] || continue
   out="$dst/${run#"$src"/}"
   mkdir -p "$out"
-  for f in config.yaml test_metrics.json test_queries.csv test_summary.json study_run.json train.log evaluate.log data_wait.json; do
+  for f in config.yaml checkpoint_config.yaml test_metrics.json test_queries.csv test_summary.json study_run.json train.log evaluate.log data_wait.json; do
     [ -f "$run/$f" ] && cp "$run/$f" "$out/$f"
   done
 done

@@ -163,3 +163,16 @@ def test_group_key_ignores_the_run_folder_repeated_in_the_resolved_config():
     # a string that merely starts like the folder's name (no separator) is kept as it is
     d = Run(Path("/runs/seed0"), {**cfg(0, "/runs/seed0"), "tag": "/runs/seed0x"}, 0, None)
     assert "/runs/seed0x" in group_key(d)
+
+
+def test_find_runs_leaves_out_evaluations_nested_in_a_run(tmp_path):
+    """A study keeps a checkpoint's extra evaluations in <run>/eval/<name>: tabling the arm folder must give the
+    training runs only (mixing in the evaluations' other sessions made a garbage table); the evaluation folder
+    named directly is tabled."""
+    ok = np.ones(40, bool)
+    for s in (0, 1):
+        _run(tmp_path / "arm" / f"seed{s}", s, ok)
+        _run(tmp_path / "arm" / f"seed{s}" / "eval" / "fault_d0", s, ~ok)
+    assert [r.path.name for r in find_runs(tmp_path / "arm")] == ["seed0", "seed1"]
+    assert [r.path.name for r in find_runs(tmp_path / "arm" / "seed0" / "eval")] == ["fault_d0"]
+    assert [r.path.name for r in find_runs(tmp_path / "arm" / "seed1" / "eval" / "fault_d0")] == ["fault_d0"]

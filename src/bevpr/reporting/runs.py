@@ -49,7 +49,8 @@ class Run:
 
 
 def find_runs(root: Path, stage: str = "test", skip_unreadable: bool = False) -> list[Run]:
-    """Every run folder at or under ``root`` holding ``<stage>_queries.csv`` (sorted by path).
+    """Every run folder at or under ``root`` holding ``<stage>_queries.csv`` (sorted by path), leaving out
+    run folders nested in another run folder below ``root`` (a study's evaluations of a training run).
 
     ``skip_unreadable``: leave out (with a warning) runs whose table cannot be read (e.g. written by an older
     bevpr without ``has_positive``) instead of raising."""
@@ -58,6 +59,10 @@ def find_runs(root: Path, stage: str = "test", skip_unreadable: bool = False) ->
         raise FileNotFoundError(f"{root}: no such run folder")
     files = [root / f"{stage}_queries.csv"] if (root / f"{stage}_queries.csv").is_file() else []
     files = files or sorted(root.rglob(f"{stage}_queries.csv"))
+    # a run's nested evaluations (a study's ``seedN/eval/<evaluation>``) are other query sets of the same
+    # checkpoint, reported by the study: not runs of this table (name the evaluation folder to table it)
+    folders = {f.parent for f in files}
+    files = [f for f in files if not any(a in folders for a in f.parent.parents if a != root and root in a.parents)]
     if not files:
         raise FileNotFoundError(f"{root}: no {stage}_queries.csv at or under it (was the run tested?)")
     runs = []
