@@ -12,7 +12,7 @@ from bevpr.reporting import readme
 from bevpr.reporting.compare import compare_runs
 from bevpr.reporting.results import markdown_table, read_results, results_doc, write_results
 from bevpr.reporting.run_files import write_stage_files
-from bevpr.reporting.runs import QuerySetMismatch, find_runs
+from bevpr.reporting.runs import QuerySetMismatch, find_runs, group_key
 from bevpr.reporting.table import aggregate
 
 DB_XY = np.stack([np.arange(40.0), np.zeros(40)], 1)
@@ -176,3 +176,15 @@ def test_find_runs_leaves_out_evaluations_nested_in_a_run(tmp_path):
     assert [r.path.name for r in find_runs(tmp_path / "arm")] == ["seed0", "seed1"]
     assert [r.path.name for r in find_runs(tmp_path / "arm" / "seed0" / "eval")] == ["fault_d0"]
     assert [r.path.name for r in find_runs(tmp_path / "arm" / "seed1" / "eval" / "fault_d0")] == ["fault_d0"]
+
+
+def test_runs_before_and_after_the_rig_augment_key_group_together(tmp_path):
+    """datamodule.augment.rig was added later; off, it is the older runs' behaviour, so the seeds stay one row."""
+    ok = np.ones(40, bool)
+    old, new, on = (_run(tmp_path / n, s, ok) for n, s in (("old", 0), ("new", 1), ("on", 2)))
+    for path, rig in ((old, None), (new, {"enabled": False, "zoom": [1.0, 1.0]}), (on, {"enabled": True})):
+        cfg = yaml.safe_load((path / "config.yaml").read_text())
+        cfg["datamodule"] = {"batch_size": 16, "augment": {"enabled": True, **({} if rig is None else {"rig": rig})}}
+        (path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    runs = {r.path.name: r for r in find_runs(tmp_path)}
+    assert group_key(runs["old"]) == group_key(runs["new"]) != group_key(runs["on"])

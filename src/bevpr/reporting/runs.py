@@ -14,6 +14,9 @@ from bevpr.reporting.run_files import QueryTable, read_query_table
 
 log = logging.getLogger(__name__)
 IGNORED_FOR_GROUPING = ("seed", "paths", "ckpt_path", "test_after_fit")
+# config blocks added after runs were made, whose disabled state is the behaviour of those older runs: a disabled
+# block is left out of the grouping key, so a run made before the block existed groups with one made after
+OFF_MEANS_ABSENT = (("datamodule", "augment", "rig"),)
 
 
 @dataclass
@@ -105,7 +108,19 @@ def group_key(run: Run) -> str:
         c["datamodule"] = {k: v for k, v in c["datamodule"].items() if k not in ("seed", "data")}
     if isinstance(c.get("data"), dict):
         c["data"] = {k: v for k, v in c["data"].items() if k != "root"}
+    for path in OFF_MEANS_ABSENT:
+        c = _drop_if_off(c, path)
     return json.dumps(c, sort_keys=True, default=str)
+
+
+def _drop_if_off(c: dict, path: tuple[str, ...]) -> dict:
+    """``c`` without the block at ``path`` when that block has ``enabled`` false (copies along the path)."""
+    if not isinstance(c.get(path[0]), dict):
+        return c
+    if len(path) == 1:
+        block = c[path[0]]
+        return {k: v for k, v in c.items() if k != path[0]} if not block.get("enabled", False) else c
+    return {**c, path[0]: _drop_if_off(c[path[0]], path[1:])}
 
 
 class QuerySetMismatch(ValueError):
