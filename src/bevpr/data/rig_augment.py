@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from bevpr.errors import ConfigError
-from bevpr.geometry.transforms import rot_x, rot_y, rot_z
+from bevpr.geometry.transforms import euler_to_matrix
 
 CONFIG_KEY = "datamodule.augment.rig"
 
@@ -145,5 +145,5 @@ _IMAGENET_MEAN_RGB = (0.485, 0.456, 0.406)
 
 
 def _rotation(a: np.ndarray) -> np.ndarray:
-    """R = R_z(a[2]) R_y(a[1]) R_x(a[0]) (radians, camera frame), as the synthetic faults draw it."""
-    return rot_z(a[2]) @ rot_y(a[1]) @ rot_x(a[0])
+    """(roll, pitch, yaw) radians in the camera frame -> R, as the synthetic faults draw it."""
+    return euler_to_matrix(a[0], a[1], a[2])
