@@ -13,4 +13,14 @@ arms:
   vanilla_fusion: {train: [+experiment=table2_vanilla_fusion], minutes: 19, cost: "issue 11 (old code and world: fusion 16-19 min)"}
   deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "issue 11 (old code and world: fusion 16-19 min)"}
 table: [test:query]
+# yaw<D counts a query as right when its top-1 place is correct AND its relative yaw error is under D deg (in % of
+# the evaluated queries), so a better retrieval also scores higher here; the quartile table (top-1 correct only)
+# separates the two. The paper gives quartiles for the deformable rows only: its claim is on those.
+comparisons:
+  - {a: deformable_fusion, b: deformable_rgb, metric: "yaw<5",
+     claim: {paper: "tab:yaw_estimation, NCLT yaw error quartiles: deformable fusion 1.5 / 3.3 / 6.3 deg vs deformable RGB 1.8 / 3.9 / 6.9 deg", expect: a}}
+  - {a: deformable_fusion, b: deformable_rgb, metric: "yaw<1",
+     claim: {paper: "tab:yaw_estimation, NCLT yaw error quartiles: deformable fusion 1.5 / 3.3 / 6.3 deg vs deformable RGB 1.8 / 3.9 / 6.9 deg (at a 1 deg threshold)", expect: a}}
+  - {a: vanilla_fusion, b: vanilla_rgb, metric: "yaw<1"}
+  - {a: deformable_rgb, b: vanilla_rgb, metric: "yaw<1"}
 plot: bars

@@ -251,3 +251,53 @@ def test_render_plan_lists_each_unit_once_and_sees_the_cache(tmp_path):
     assert [u.cached for u in again] == [False, True, False]
     frames = units[0].frames + units[2].frames
     assert plan_lines(again)[0].startswith(f"renders (test region): 3 session units, 1 cached, 2 to render = {frames}")
+
+
+def test_yaw_metric_counts_correct_places_with_a_small_yaw_error(tmp_path):
+    """Both arms right on the same 30 places (R@1 equal); A's yaw error is under 5 deg on 20 of them, B's on 10:
+    on yaw<5, A alone right on 10 queries, B alone on none, exact McNemar p = 2 / 2^10; on R@1 no difference."""
+    p = _two_arm_study(tmp_path)
+    p.write_text(
+        p.read_text().replace(
+            "comparisons:\n",
+            "comparisons:\n  - {a: a, b: b, metric: 'yaw<5', claim: {paper: 'a heads better', expect: a}}\n",
+            1,
+        )
+    )
+    study = load_study(p)
+    assert [c.metric.label for c in study.comparisons] == ["yaw<5", "R@1"]
+    a, b = expand_runs(study, tmp_path / "runs")
+    yaw_a = np.where(np.arange(M) < 20, 1.0, 8.0)
+    yaw_b = np.where(np.arange(M) < 10, 4.9, 5.0)  # 5.0 itself is not under 5
+    write_run(a.run_dir, 0, _hits(range(30)), yaw_err_deg=yaw_a)
+    write_run(b.run_dir, 0, _hits(range(30)), yaw_err_deg=yaw_b)
+    doc = write_report(study, [a, b], tmp_path / "res", "cmd")
+    yaw, r1 = doc["comparisons"]
+    assert yaw["metric"] == "yaw<5" and (yaw["a_recall"], yaw["b_recall"]) == (20 / M, 10 / M)
+    assert (yaw["mcnemar"][0]["a_only"], yaw["mcnemar"][0]["b_only"]) == (10, 0)
+    assert yaw["mcnemar"][0]["p"] == pytest.approx(2 / 1024)
+    assert yaw["bootstrap"]["diff"] == pytest.approx(10 / M)
+    assert r1["metric"] == "R@1" and r1["bootstrap"]["diff"] == 0
+    md = (tmp_path / "res" / "pair.md").read_text()
+    assert "| a (test:query) | b (test:query) | yaw<5 | 40 | 50.0 | 25.0 |" in md
+    assert "top-1 correct with yaw error < 5 deg on test:query" in md  # the conclusion names the metric
+
+    # a yaw error beyond the place: a wrong top-1 never counts, whatever its yaw error
+    write_run(b.run_dir, 0, _hits(range(5)), yaw_err_deg=np.zeros(M))
+    doc = write_report(study, [a, b], tmp_path / "res", "cmd")
+    assert doc["comparisons"][0]["b_recall"] == 5 / M
+
+    # a run whose test dropped its polar BEVs has no yaw errors: reported in the table, naming the file
+    write_run(b.run_dir, 0, _hits(range(30)), yaw_err_deg=np.full(M, np.nan))
+    doc = write_report(study, [a, b], tmp_path / "res", "cmd")
+    yaw = doc["comparisons"][0]
+    assert yaw.get("missing") and "test_queries.csv" in yaw["error"] and "max_polar_mb" in yaw["error"]
+    assert doc["comparisons"][1]["bootstrap"]["diff"] == 0  # R@1 needs no yaw: still compared
+
+
+@pytest.mark.parametrize("bad", ["yaw<0", "R@0", "recall", "yaw<-1", "R@1.5"])
+def test_bad_comparison_metric_is_refused_with_the_key(tmp_path, bad):
+    p = _two_arm_study(tmp_path)
+    p.write_text(p.read_text().replace("{a: a, b: b,", f"{{a: a, b: b, metric: '{bad}',", 1))
+    with pytest.raises(StudyError, match=r"comparisons\[0\]\.metric: expected R@n .* or yaw<D"):
+        load_study(p)

@@ -144,10 +144,15 @@ def queries_csv_text(evals) -> str:
     return buf.getvalue()
 
 
+class MissingColumn(ValueError):
+    """A per-query table lacks the values a statistic needs (e.g. no yaw errors: the test dropped its BEVs)."""
+
+
 @dataclass
 class QueryTable:
     """``<stage>_queries.csv`` of one run, per session: (M,) arrays ``query_id``, ``xy`` (M, 2),
-    ``has_positive``, ``top1_correct``, ``first_correct_rank`` (0: none), ``nearest_positive_m``."""
+    ``has_positive``, ``top1_correct``, ``first_correct_rank`` (0: none), ``nearest_positive_m``,
+    ``yaw_err_deg`` (degrees; nan where the run wrote none)."""
 
     path: Path
     sessions: dict[str, dict[str, np.ndarray]]
@@ -160,6 +165,23 @@ class QueryTable:
         ev = s["has_positive"]
         rank = s["first_correct_rank"][ev]
         return s["query_id"][ev], (rank > 0) & (rank <= n)
+
+    def yaw_hits(self, session: str, max_deg: float) -> tuple[np.ndarray, np.ndarray]:
+        """(query ids of the evaluated queries, localized with a yaw error under ``max_deg`` degrees): top-1
+        correct and its relative yaw error (degrees) below the threshold. A clear error when the run wrote no yaw
+        error for its correct queries (the test dropped its polar BEVs)."""
+        if session not in self.sessions:
+            raise KeyError(f"{self.path}: no queries of session '{session}' (has {sorted(self.sessions)})")
+        s = self.sessions[session]
+        ev = s["has_positive"]
+        ok, err = s["top1_correct"][ev], s["yaw_err_deg"][ev]
+        if ok.any() and not np.isfinite(err[ok]).any():
+            raise MissingColumn(
+                f"{self.path}: session '{session}' has no yaw errors (column yaw_err_deg is empty: the test dropped "
+                "its polar BEVs; raise callbacks.recall.max_polar_mb and test again)"
+            )
+        with np.errstate(invalid="ignore"):
+            return s["query_id"][ev], ok & (err < max_deg)
 
 
 def read_query_table(path: Path) -> QueryTable:
@@ -183,5 +205,6 @@ def read_query_table(path: Path) -> QueryTable:
             "top1_correct": np.array([r["top1_correct"] == "1" for r in rs], bool),
             "first_correct_rank": np.array([int(r["first_correct_rank"] or 0) for r in rs], np.int64),
             "nearest_positive_m": np.array([float(r["nearest_positive_m"]) for r in rs]),
+            "yaw_err_deg": np.array([float(r["yaw_err_deg"]) if r.get("yaw_err_deg") else np.nan for r in rs]),
         }
     return QueryTable(path, sessions)

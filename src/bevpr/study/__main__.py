@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         for c in [*doc["comparisons"], *doc["drops"]]:
             if "verdict" in c:
                 print(
-                    f"{st.name}: {c['verdict']} (R@1 {100 * c['bootstrap']['diff']:+.1f} points, p Holm {fmt_p(c['p_holm'])})"
+                    f"{st.name}: {c['verdict']} ({c['metric']} {100 * c['bootstrap']['diff']:+.1f} points, p Holm {fmt_p(c['p_holm'])})"
                 )
         print(f"{st.name}: wrote {args.results / st.name}.md, .json, .png")
     return 1 if failed else 0

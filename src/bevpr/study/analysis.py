@@ -35,10 +35,10 @@ from bevpr.evaluation.statistics import (
     place_blocks,
     wilson_interval,
 )
-from bevpr.reporting.run_files import BLOCK_M, read_query_table
+from bevpr.reporting.run_files import BLOCK_M, MissingColumn, read_query_table
 from bevpr.reporting.runs import QuerySetMismatch
 from bevpr.study.runner import run_status
-from bevpr.study.spec import Drop, RunItem, Side, Study
+from bevpr.study.spec import Drop, Metric, RunItem, Side, Study
 
 ALPHA = 0.05
 
@@ -67,9 +67,11 @@ def side_hits(
     n: int = 1,
     ref_ids: np.ndarray | None = None,
     ref_xy: np.ndarray | None = None,
+    yaw_max_deg: float | None = None,
 ) -> SideHits | None:
     """The side's hits aligned to ``ref_ids`` (default: its first run's query order); None when none of
-    its runs is done. Raises :class:`QuerySetMismatch` when a run's evaluated queries differ."""
+    its runs is done. A hit is R@n, or with ``yaw_max_deg`` a top-1 correct query whose yaw error is under
+    that many degrees. Raises :class:`QuerySetMismatch` when a run's evaluated queries differ."""
     keys, rows, runs = [], [], []
     ref, xy = ref_ids, ref_xy
     for ev in study.eval_names(on):
@@ -77,7 +79,7 @@ def side_hits(
             if a != arm or e != ev or run_status(it) != "done":
                 continue
             table = read_query_table(it.run_dir / "test_queries.csv")
-            qid, h = table.hits(session, n)
+            qid, h = table.hits(session, n) if yaw_max_deg is None else table.yaw_hits(session, yaw_max_deg)
             qid = np.array([q.split("/", 1)[-1] for q in qid])  # frame ids: a base-derived session has the same frames
             s = table.sessions[session]
             ref = qid if ref is None else ref
@@ -146,12 +148,16 @@ def _pairs(a: SideHits, b: SideHits) -> list[tuple[int, int]]:
     return out
 
 
-def compare_sides(study: Study, index: dict, a: Side, b: Side, n: int = 1, n_boot: int = 10000) -> dict | None:
-    """McNemar per paired row and the paired bootstrap of A - B; None when a side has no finished run."""
-    ha = side_hits(study, index, a.arm, a.on, a.session, n)
+def compare_sides(
+    study: Study, index: dict, a: Side, b: Side, metric: Metric | int = 1, n_boot: int = 10000
+) -> dict | None:
+    """McNemar per paired row and the paired bootstrap of A - B of ``metric`` (a :class:`Metric`, or n for R@n);
+    None when a side has no finished run."""
+    met = metric if isinstance(metric, Metric) else Metric(f"R@{metric}", int(metric))
+    ha = side_hits(study, index, a.arm, a.on, a.session, met.n, yaw_max_deg=met.yaw_max_deg)
     if ha is None:
         return None
-    hb = side_hits(study, index, b.arm, b.on, b.session, n, ref_ids=ha.ids, ref_xy=ha.xy)
+    hb = side_hits(study, index, b.arm, b.on, b.session, met.n, ha.ids, ha.xy, yaw_max_deg=met.yaw_max_deg)
     if hb is None:
         return None
     pairs = []
@@ -164,7 +170,8 @@ def compare_sides(study: Study, index: dict, a: Side, b: Side, n: int = 1, n_boo
     return {
         "a": a.text,
         "b": b.text,
-        "metric": f"R@{n}",
+        "metric": met.label,
+        "metric_words": met.words,
         "n_queries": int(ha.hits.shape[1]),
         "a_recall": float(ha.hits.mean()),
         "b_recall": float(hb.hits.mean()),
@@ -255,7 +262,7 @@ def _holm_table(entries, compute, word, alpha: float) -> list[dict]:
     for e in entries:
         try:
             r = compute(e)
-        except QuerySetMismatch as err:  # reported in the table, not a dead report
+        except (QuerySetMismatch, MissingColumn) as err:  # reported in the table, not a dead report
             r = {"a": e.a.text, "b": e.b.text, "missing": True, "error": str(err)}
         r = r if r is not None else {"a": e.a.text, "b": e.b.text, "missing": True}
         r["claim"] = (
@@ -274,9 +281,12 @@ def drops(study: Study, index: dict, n: int = 1, n_boot: int = 10000, alpha: flo
     return _holm_table(study.drops, lambda d: compare_drop(study, index, d, n, n_boot), drop_verdict, alpha)
 
 
-def comparisons(study: Study, index: dict, n: int = 1, n_boot: int = 10000, alpha: float = ALPHA) -> list[dict]:
-    """Every comparison of the study with its Holm-adjusted p (over the finished comparisons) and verdict."""
-    out = _holm_table(study.comparisons, lambda c: compare_sides(study, index, c.a, c.b, n, n_boot), verdict, alpha)
+def comparisons(study: Study, index: dict, n_boot: int = 10000, alpha: float = ALPHA) -> list[dict]:
+    """Every comparison of the study, each on its own metric (``metric:``, default R@1), with its Holm-adjusted
+    p (over the finished comparisons of the table) and verdict."""
+    out = _holm_table(
+        study.comparisons, lambda c: compare_sides(study, index, c.a, c.b, c.metric, n_boot), verdict, alpha
+    )
     for r in out:
         if "p_holm" in r:
             sig = sum(m["p"] <= alpha for m in r["mcnemar"])

@@ -57,7 +57,8 @@ def _eq(p: float) -> str:
 def _comparison_clause(c: dict, st: str) -> str:
     bs = c["bootstrap"]
     text = (
-        f"{_arm(c['a'])} {_pct(c['a_recall'])} vs {_arm(c['b'])} {_pct(c['b_recall'])} {c['metric']} on "
+        f"{_arm(c['a'])} {_pct(c['a_recall'])} vs {_arm(c['b'])} {_pct(c['b_recall'])} "
+        f"{c.get('metric_words', c['metric'])} on "
         f"{_where(c)} ({c['a_runs']} vs {c['b_runs']} runs, {c['n_queries']} queries): A - B = {_pts(bs['diff'])} "
         f"points [95% paired bootstrap {_pts(bs['low'])}, {_pts(bs['high'])}], Holm p {_eq(c['p_holm'])}, "
         f"McNemar rejects in {c['mcnemar_significant']} run pairs"

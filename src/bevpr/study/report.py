@@ -116,19 +116,19 @@ def _pct(v: float) -> str:
 
 def comparisons_markdown(comps: list[dict]) -> str:
     head = (
-        "| A | B | queries | A R@1 | B R@1 | A - B [95% paired bootstrap] | p | p Holm | McNemar p <= 0.05 "
+        "| A | B | metric | queries | A | B | A - B [95% paired bootstrap] | p | p Holm | McNemar p <= 0.05 "
         "| McNemar per run (A only / B only, p) | verdict (Holm, 5%) |"
     )
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 12]
     for c in comps:
         if c.get("missing"):
             why = f"not comparable: {c['error']}" if c.get("error") else "not run yet"
-            lines.append(f"| {c['a']} | {c['b']} | - | - | - | - | - | - | - | - | {why} |")
+            lines.append(f"| {c['a']} | {c['b']} | - | - | - | - | - | - | - | - | - | {why} |")
             continue
         bs = c["bootstrap"]
         mc = "; ".join(f"{m['a_only']}/{m['b_only']}, {m['p']:.2g}" for m in c["mcnemar"])
         lines.append(
-            f"| {c['a']} | {c['b']} | {c['n_queries']} | {_pct(c['a_recall'])} | {_pct(c['b_recall'])} | "
+            f"| {c['a']} | {c['b']} | {c['metric']} | {c['n_queries']} | {_pct(c['a_recall'])} | {_pct(c['b_recall'])} | "
             f"{100 * bs['diff']:+.1f} [{100 * bs['low']:+.1f}, {100 * bs['high']:+.1f}] | {fmt_p(bs['p'])} | "
             f"{fmt_p(c['p_holm'])} | {c['mcnemar_significant']} | {mc} | **{c['verdict']}** |"
         )
@@ -260,7 +260,8 @@ def write_report(study: Study, items: list[RunItem], out_dir: Path, command: str
             comparisons_markdown(comps),
             "",
             "The verdict is worded from the test: 'A beats B' only where the paired place-level bootstrap of the "
-            f"R@1 difference, Holm-adjusted over the {len([c for c in comps if not c.get('missing')])} comparisons "
+            "difference of the comparison's metric (R@n; yaw<D: top-1 correct with a relative yaw error under D deg, "
+            f"in % of the evaluated queries), Holm-adjusted over the {len([c for c in comps if not c.get('missing')])} comparisons "
             f"of this table, gives p <= {ALPHA}. McNemar: exact test per run pair (same seed and evaluation).",
         ]
     if robust:

@@ -16,6 +16,7 @@ retraining (``bevpr.evaluate`` overrides: held-out sessions, fault draws, towns,
     fault_draws:                     # generator of evaluations fault_d<draw> (see :func:`fault_evaluations`)
     table: [EVAL:SESSION, ...]       # the rows of the recall table (default: test:query)
     comparisons:                     # {a: ARM, b: ARM, on: EVAL:SESSION or a list; a_on / b_on per side,
+                                     #  metric: R@n (default R@1) | yaw<D (top-1 correct, yaw error < D deg),
                                      #  claim: {paper: "what the paper reports", expect: a | b | none}}
     drops:                           # robustness: {a, b, clean: EVAL:SESSION, on: [EVAL:SESSION, ...], claim}
                                      # compares A's R@1 change clean -> faulty with B's (difference in differences)
@@ -33,6 +34,7 @@ from __future__ import annotations
 import fnmatch
 import hashlib
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -95,10 +97,41 @@ class Claim:
 
 
 @dataclass(frozen=True)
+class Metric:
+    """What a comparison counts per query: ``R@n`` (a correct place among the top n retrieved), or ``yaw<D``
+    (top-1 correct and its relative yaw error under D degrees: the paper's yaw table asks how often the heading
+    is right as well as the place)."""
+
+    label: str = "R@1"
+    n: int = 1
+    yaw_max_deg: float | None = None
+
+    @property
+    def words(self) -> str:
+        """The metric as a report's sentence names it."""
+        return self.label if self.yaw_max_deg is None else f"top-1 correct with yaw error < {self.yaw_max_deg:g} deg"
+
+
+_METRIC = re.compile(r"R@(?P<n>[1-9][0-9]*)|yaw<(?P<deg>[0-9]+(?:\.[0-9]+)?)")
+
+
+def parse_metric(text, where: str) -> Metric:
+    """``R@n`` or ``yaw<D`` (D in degrees, > 0) -> :class:`Metric`; a :class:`StudyError` naming ``where``."""
+    m = _METRIC.fullmatch(str(text).replace(" ", ""))
+    if m is None or (m["deg"] is not None and float(m["deg"]) <= 0):
+        raise StudyError(f"{where}: expected R@n (n >= 1) or yaw<D (D > 0 degrees), got {text!r}")
+    if m["n"] is not None:
+        return Metric(f"R@{int(m['n'])}", int(m["n"]))
+    deg = float(m["deg"])
+    return Metric(f"yaw<{deg:g}", 1, deg)
+
+
+@dataclass(frozen=True)
 class Comparison:
     a: Side
     b: Side
     claim: Claim | None = None
+    metric: Metric = Metric()
 
 
 @dataclass(frozen=True)
@@ -168,7 +201,7 @@ def _side(study_path: Path, entry: dict, which: str, arms: dict) -> list[Side]:
     return out
 
 
-COMPARISON_KEYS = ("a", "b", "on", "a_on", "b_on", "claim")
+COMPARISON_KEYS = ("a", "b", "on", "a_on", "b_on", "metric", "claim")
 DROP_KEYS = ("a", "b", "clean", "on", "claim")
 
 
@@ -273,7 +306,8 @@ def load_study(name_or_path: str | Path, study_dir: Path = STUDY_DIR) -> Study:
         if len(sa) != len(sb):
             raise StudyError(f"{_where(path, f'comparisons[{i}]')}: a_on and b_on list different numbers of items")
         claim = _claim(c, _where(path, f"comparisons[{i}]"), f"comparisons[{i}]")
-        comps += [Comparison(x, y, claim) for x, y in zip(sa, sb)]
+        metric = parse_metric(c.get("metric", "R@1"), _where(path, f"comparisons[{i}].metric"))
+        comps += [Comparison(x, y, claim, metric) for x, y in zip(sa, sb)]
     drops = []
     for i, c in enumerate(raw.get("drops") or []):
         where = _where(path, f"drops[{i}]")
