@@ -278,6 +278,8 @@ def test_yaw_metric_counts_correct_places_with_a_small_yaw_error(tmp_path):
     assert yaw["mcnemar"][0]["p"] == pytest.approx(2 / 1024)
     assert yaw["bootstrap"]["diff"] == pytest.approx(10 / M)
     assert r1["metric"] == "R@1" and r1["bootstrap"]["diff"] == 0
+    rows = {r["label"]: r["metrics"] for r in doc["rows"]}  # the README can show the yaw<5 column
+    assert rows["a"]["yaw<5"]["k_per_run"] == [20] and rows["b"]["yaw<5"]["k_per_run"] == [10]
     md = (tmp_path / "res" / "pair.md").read_text()
     assert "| a (test:query) | b (test:query) | yaw<5 | 40 | 50.0 | 25.0 |" in md
     assert "top-1 correct with yaw error < 5 deg on test:query" in md  # the conclusion names the metric
@@ -292,6 +294,7 @@ def test_yaw_metric_counts_correct_places_with_a_small_yaw_error(tmp_path):
     doc = write_report(study, [a, b], tmp_path / "res", "cmd")
     yaw = doc["comparisons"][0]
     assert yaw.get("missing") and "test_queries.csv" in yaw["error"] and "max_polar_mb" in yaw["error"]
+    assert "yaw<5" not in {r["label"]: r["metrics"] for r in doc["rows"]}["b"]
     assert doc["comparisons"][1]["bootstrap"]["diff"] == 0  # R@1 needs no yaw: still compared
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import yaml
 
 from bevpr.reporting.results import format_recall, results_doc, write_results
-from bevpr.reporting.run_files import atomic_write_text
+from bevpr.reporting.run_files import MissingColumn, atomic_write_text
 from bevpr.study.analysis import (
     ALPHA,
     comparisons,
@@ -71,6 +71,7 @@ def _precisions(items: list[RunItem]) -> list[str]:
 def table_rows(study: Study, index: dict) -> tuple[list[dict], list[str]]:
     """Results rows (one per arm x table entry) and the entries with no finished run."""
     rows, missing = [], []
+    yaw_metrics = list({c.metric.label: c.metric for c in study.comparisons if c.metric.yaw_max_deg}.values())
     for ev, sess in study.table:
         for arm in study.arms:
             r1 = side_hits(study, index, arm, ev, sess, 1)
@@ -79,14 +80,15 @@ def table_rows(study: Study, index: dict) -> tuple[list[dict], list[str]]:
                 continue
             r5 = side_hits(study, index, arm, ev, sess, 5, ref_ids=r1.ids)
             seeds = sorted({s for s, _ in r1.keys if s is not None})
+            metrics = {"R@1": recall_metric(r1), "R@5": recall_metric(r5)}
+            for m in yaw_metrics:  # the yaw<D metrics the study's comparisons test, for the README's columns
+                try:
+                    sh = side_hits(study, index, arm, ev, sess, 1, r1.ids, r1.xy, yaw_max_deg=m.yaw_max_deg)
+                except MissingColumn:  # a run without yaw errors: the row has no such column
+                    continue
+                metrics[m.label] = recall_metric(sh)
             rows.append(
-                {
-                    "label": arm,
-                    "session": sess,
-                    "seeds": seeds,
-                    "extra": {"evaluation": ev},
-                    "metrics": {"R@1": recall_metric(r1), "R@5": recall_metric(r5)},
-                }
+                {"label": arm, "session": sess, "seeds": seeds, "extra": {"evaluation": ev}, "metrics": metrics}
             )
     return rows, missing
 
