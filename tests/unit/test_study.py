@@ -229,3 +229,36 @@ def test_slurm_launcher_composes(tmp_path):
         cfg = compose("train", overrides=hydra_args, return_hydra_config=True)
     assert "SlurmLauncher" in cfg.hydra.launcher._target_
     assert cfg.hydra.sweep.subdir == "seed0"
+
+
+def test_only_runs_the_chosen_arm_and_seed_and_refuses_unknown_ones(tmp_path):
+    """--only b:1 runs b's seed-1 training and its evaluation, nothing else; the report still sees every run."""
+    from bevpr.study.spec import select_runs
+
+    p = tmp_path / "two.yaml"
+    p.write_text(
+        "seeds: [0, 1]\narms:\n  a: {train: [encoder=vanilla]}\n  b: {train: [encoder=deformable]}\n"
+        "evaluations:\n  night: {overrides: ['data.test.queries=[night]'], sessions: [night]}\n"
+    )
+    study = load_study(p)
+    every = {study.name: expand_runs(study, tmp_path / "runs")}
+    chosen = select_runs([study], every, ["b:1"])[study.name]
+    assert sorted((it.arm, it.seed, it.evaluation) for it in chosen) == [("b", 1, "night"), ("b", 1, "test")]
+    assert len(select_runs([study], every, ["a"])[study.name]) == 4  # both seeds, each trained and evaluated
+    assert select_runs([study], every, [])[study.name] == every[study.name]
+    with pytest.raises(StudyError, match=r"--only c: no study here has an arm 'c' \(known: a, b\)"):
+        select_runs([study], every, ["c"])
+    with pytest.raises(StudyError, match=r"--only a:2: expected ARM or ARM:SEED with a seed of \[0, 1\]"):
+        select_runs([study], every, ["a:2"])
+
+
+def test_only_on_the_command_line_names_the_bad_arm(tmp_path, capsys):
+    from bevpr.study.__main__ import main
+
+    p = tmp_path / "one.yaml"
+    p.write_text("seeds: [0]\narms:\n  a: {train: [encoder=vanilla]}\n")
+    assert main([str(p), "--only", "z", "--root", str(tmp_path / "runs"), "--dry-run"]) == 2
+    assert "--only z: no study here has an arm 'z'" in capsys.readouterr().err
+    assert main([str(p), "--only", "a:0", "--root", str(tmp_path / "runs"), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "pending" in out and "a seed 0" in out

@@ -6,6 +6,7 @@
     python -m bevpr.study all --dry-run                         # every study (shared trainings counted once)
     python -m bevpr.study table2 --launcher submitit_slurm --jobs 24 trainer=gpu hydra.launcher.partition=gpu
     python -m bevpr.study vanilla_vs_deformable debug=fast      # extra overrides: every training (own folders)
+    python -m bevpr.study training_length --only deformable_rgb_12ep:0   # one run (and its evaluations) first
 
 Run folders live under ``--root`` (default ``outputs/studies``; shared by all studies, so a training two
 studies define identically runs once); results go to ``--results`` (default ``experiments/results``).
@@ -19,7 +20,7 @@ import sys
 from pathlib import Path
 
 from bevpr.study.runner import budget_lines, run_all
-from bevpr.study.spec import StudyError, expand_runs, list_studies, load_study
+from bevpr.study.spec import StudyError, expand_runs, list_studies, load_study, select_runs
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -39,6 +40,14 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--jobs", type=int, default=None, help="runs in flight at once (default 1; with --launcher 32)")
     ap.add_argument("--budget", type=Path, default=None, help="write the budget table (Markdown) here; run nothing")
     ap.add_argument("--stop-on-failure", action="store_true", help="stop at the first failed run")
+    ap.add_argument(
+        "--only",
+        action="append",
+        default=[],
+        metavar="ARM[:SEED]",
+        help="run (or list) only this arm, or one seed of it, with its evaluations; repeatable. The report still "
+        "covers every finished run of the study",
+    )
     return ap
 
 
@@ -65,6 +74,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bevpr.study: {e}", file=sys.stderr)
         return 2
     jobs = args.jobs or (32 if args.launcher else 1)
+    every = {st.name: expand_runs(st, args.root, tuple(args.overrides)) for st in studies}
+    try:
+        chosen = select_runs(studies, every, args.only)
+    except StudyError as e:
+        print(f"bevpr.study: {e}", file=sys.stderr)
+        return 2
     cmd = " ".join(["python -m bevpr.study", *(argv if argv is not None else sys.argv[1:])])
     if args.budget:
         from bevpr.reporting.run_files import atomic_write_text
@@ -77,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.dry_run:
         seen, total = set(), 0.0
         for st in studies:
-            items = expand_runs(st, args.root, tuple(args.overrides))
+            items = chosen[st.name]
             lines, left = budget_lines(items, jobs)
             new = [it for it in items if it.run_dir not in seen]
             seen |= {it.run_dir for it in items}
@@ -95,9 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     failed = 0
     _exit_on_sigterm()
     for st in studies:
-        items = expand_runs(st, args.root, tuple(args.overrides))
+        items = every[st.name]
         if not args.report_only:
-            counts = run_all(items, args.launcher, jobs, keep_going=not args.stop_on_failure)
+            counts = run_all(chosen[st.name], args.launcher, jobs, keep_going=not args.stop_on_failure)
             failed += counts["failed"] + counts["blocked"]
         from bevpr.study.conclusions import fmt_p
         from bevpr.study.report import write_report

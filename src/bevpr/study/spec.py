@@ -413,3 +413,25 @@ def expand_runs(study: Study, root: Path, extra: tuple[str, ...] = ()) -> list[R
                 d = t.run_dir / "eval" / f"{ev.name}-{_digest(list(ev.overrides))}"
                 items.append(RunItem("evaluate", arm.name, seed, ev.name, d, ev.overrides, ev.minutes, parent=t))
     return items
+
+
+def select_runs(studies: list[Study], items_of: dict[str, list[RunItem]], only: list[str]) -> dict[str, list[RunItem]]:
+    """The runs of ``--only ARM[:SEED]`` (repeatable): those trainings and their evaluations, per study; every run
+    when ``only`` is empty. A :class:`StudyError` names an arm no study defines or a seed the arm's study lacks."""
+    if not only:
+        return items_of
+    wanted: list[tuple[str, int | None]] = []
+    for o in only:
+        arm, sep, seed = o.partition(":")
+        owners = [st for st in studies if arm in st.arms]
+        if not owners:
+            known = sorted({a for st in studies for a in st.arms})
+            raise StudyError(f"--only {o}: no study here has an arm {arm!r} (known: {', '.join(known)})")
+        if sep and not (seed.isdigit() and any(int(seed) in st.seeds for st in owners)):
+            seeds = sorted({s for st in owners for s in st.seeds})
+            raise StudyError(f"--only {o}: expected ARM or ARM:SEED with a seed of {seeds}, got seed {seed!r}")
+        wanted.append((arm, int(seed) if sep else None))
+    return {
+        name: [it for it in items if any(it.arm == a and s in (None, it.seed) for a, s in wanted)]
+        for name, items in items_of.items()
+    }
