@@ -19,3 +19,7 @@ self_attention: false             # deformable self-attention over the BEV in ev
 self_attention_points: 4
 dropout: 0.0
 rebatch: true                     # per-view gathering of visible queries (false: all queries x all views)
+query_sharing: cell               # cell: one learned query per BEV cell (paper, BEVFormer); radius: one per ring of
+                                  # cells at the same distance, so the BEV is yaw-equivariant (review finding 1)
+offset_init: detr                 # detr: points start 1..P feature px from the anchor's projection (Deformable-DETR);
+                                  # centred: 0..P-1, each head's first point at the projection (review finding 2)

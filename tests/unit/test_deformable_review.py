@@ -78,3 +78,50 @@ def test_deformable_bev_is_yaw_equivariant(rig):
     batch, feats = rig
     torch.manual_seed(3)
     assert _equivariance_error(DeformableBEVEncoder(**COMMON, num_anchors=4), batch, feats) < 1e-3
+
+
+def test_radius_query_sharing_makes_the_deformable_bev_yaw_equivariant(rig):
+    """The fix of finding 1 as a config choice: with one query / position per ring of cells the BEV rotates with
+    the rig (error at float precision, against 0.43 with per-cell tables), at init and after the tables change."""
+    batch, feats = rig
+    torch.manual_seed(3)
+    enc = DeformableBEVEncoder(**COMMON, num_anchors=4, query_sharing="radius")
+    q, pos = enc.query_tables()
+    assert q.shape == pos.shape == (S * S, C) and enc.query.shape[0] < S * S  # shared rows
+    assert _equivariance_error(enc, batch, feats) < 1e-5
+    with torch.no_grad():
+        enc.query.normal_()  # any values of the shared tables keep the equivariance
+        enc.layers[0].cross_attn.sampling_offsets.weight.normal_(std=0.1)
+    assert _equivariance_error(enc, batch, feats) < 1e-5
+    # the same cells share a row exactly when they lie on the same ring
+    c = torch.arange(S) - (S - 1) / 2
+    r2 = (c[:, None] ** 2 + c[None, :] ** 2).reshape(-1)
+    same_row = enc.query_row[:, None] == enc.query_row[None, :]
+    assert torch.equal(same_row, r2[:, None] == r2[None, :])
+
+
+def test_centred_offset_init_samples_each_anchor_projection_itself(rig):
+    """offset_init=centred (finding 2): at init each head's first point lies on the anchor's projection and its
+    second where Deformable-DETR's first is (1 px away); with the Deformable-DETR init (default) no point does."""
+    batch, feats = rig
+    gaps = {}
+    for init in ("centred", "detr"):
+        torch.manual_seed(4)
+        enc = DeformableBEVEncoder(**COMMON, num_anchors=4, num_points=2, offset_init=init)
+        with torch.no_grad():
+            views = enc._views(batch, (H, W), tuple(feats.shape[-2:]), feats.dtype)
+            q, pos = enc.query_tables()
+            loc, _ = enc.layers[0].cross_attn.locations_and_weights((q + pos)[views.index], views)
+        R, L, heads = loc.shape[:3]
+        gap = (loc.view(R, L, heads, 4, 2, 2) - views.ref[:, :, None, :, None, :]).abs().amax(-1)  # (.., A, P)
+        gaps[init] = gap[views.anchor_valid[:, :, None, :].expand(R, L, heads, 4)]  # (N, P) unit coordinates
+    assert float(gaps["centred"][:, 0].max()) < 1e-6
+    assert float(gaps["detr"].min()) > 1.0 / max(feats.shape[-2:]) - 1e-6  # at least one feature pixel away
+    torch.testing.assert_close(gaps["centred"][:, 1], gaps["detr"][:, 0])
+
+
+def test_bad_deformable_knobs_name_the_config_key():
+    with pytest.raises(ValueError, match=r"encoder.query_sharing: expected one of \('cell', 'radius'\), got 'ring'"):
+        DeformableBEVEncoder(**COMMON, query_sharing="ring")
+    with pytest.raises(ValueError, match=r"encoder.offset_init: expected one of \('detr', 'centred'\)"):
+        DeformableBEVEncoder(**COMMON, offset_init="zero")

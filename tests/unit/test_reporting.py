@@ -188,3 +188,20 @@ def test_runs_before_and_after_the_rig_augment_key_group_together(tmp_path):
         (path / "config.yaml").write_text(yaml.safe_dump(cfg))
     runs = {r.path.name: r for r in find_runs(tmp_path)}
     assert group_key(runs["old"]) == group_key(runs["new"]) != group_key(runs["on"])
+
+
+def test_runs_before_and_after_the_deformable_knobs_group_together(tmp_path):
+    """encoder.query_sharing / offset_init were added later; at their defaults (cell / detr) the older runs'
+    behaviour, so those seeds stay one row; another value is another model."""
+    ok = np.ones(40, bool)
+    names = (("old", 0), ("new", 1), ("radius", 2), ("centred", 3))
+    paths = {n: _run(tmp_path / n, s, ok) for n, s in names}
+    extra = {"old": {}, "new": {"query_sharing": "cell", "offset_init": "detr"}, "radius": {"query_sharing": "radius"}}
+    extra["centred"] = {"query_sharing": "cell", "offset_init": "centred"}
+    for n, path in paths.items():
+        cfg = yaml.safe_load((path / "config.yaml").read_text())
+        cfg["encoder"] = {"grid_size": 32, **extra[n]}
+        (path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    runs = {r.path.name: r for r in find_runs(tmp_path)}
+    keys = {n: group_key(r) for n, r in runs.items()}
+    assert keys["old"] == keys["new"] and len({keys["old"], keys["radius"], keys["centred"]}) == 3

@@ -17,6 +17,9 @@ IGNORED_FOR_GROUPING = ("seed", "paths", "ckpt_path", "test_after_fit")
 # config blocks added after runs were made, whose disabled state is the behaviour of those older runs: a disabled
 # block is left out of the grouping key, so a run made before the block existed groups with one made after
 OFF_MEANS_ABSENT = (("datamodule", "augment", "rig"),)
+# config keys added after runs were made, whose default is the behaviour of those older runs: left out of the
+# grouping key at that default
+DEFAULT_MEANS_ABSENT = ((("encoder", "query_sharing"), "cell"), (("encoder", "offset_init"), "detr"))
 
 
 @dataclass
@@ -110,7 +113,19 @@ def group_key(run: Run) -> str:
         c["data"] = {k: v for k, v in c["data"].items() if k != "root"}
     for path in OFF_MEANS_ABSENT:
         c = _drop_if_off(c, path)
+    for path, default in DEFAULT_MEANS_ABSENT:
+        c = _drop_if_default(c, path, default)
     return json.dumps(c, sort_keys=True, default=str)
+
+
+def _drop_if_default(c: dict, path: tuple[str, ...], default) -> dict:
+    """``c`` without the key at ``path`` when it holds ``default`` (copies along the path)."""
+    head = c.get(path[0])
+    if len(path) == 1:
+        return {k: v for k, v in c.items() if k != path[0]} if head == default else c
+    if not isinstance(head, dict):
+        return c
+    return {**c, path[0]: _drop_if_default(head, path[1:], default)}
 
 
 def _drop_if_off(c: dict, path: tuple[str, ...]) -> dict:

@@ -33,13 +33,18 @@ from bevpr.models.encoders.common import (
 from bevpr.models.ops.deformable_attention import multi_scale_deformable_attention
 from bevpr.models.precision import as_fp32, fp32
 
+OFFSET_INITS = ("detr", "centred")
+QUERY_SHARINGS = ("cell", "radius")
 
-def _direction_bias(heads: int, groups: int, points: int) -> torch.Tensor:
-    """Deformable-DETR offset init: per-head unit directions (max |component| = 1) x (point index + 1)."""
+
+def _direction_bias(heads: int, groups: int, points: int, first: int = 1) -> torch.Tensor:
+    """Deformable-DETR offset init: per-head unit directions (max |component| = 1) x (point index + ``first``),
+    in feature pixels. ``first=1`` is Deformable-DETR's (no point at the reference itself); ``first=0`` starts the
+    first point of every head at the reference (the anchor's projection), the others 1 .. P-1 pixels away."""
     theta = torch.arange(heads, dtype=torch.float64) * (2.0 * math.pi / heads)
     d = torch.stack([theta.cos(), theta.sin()], -1)
     d = d / d.abs().max(-1, keepdim=True).values
-    scale = torch.arange(1, points + 1, dtype=torch.float64)
+    scale = torch.arange(first, points + first, dtype=torch.float64)
     bias = d[:, None, None, :] * scale[None, None, :, None]  # (heads, 1, points, 2)
     return bias.expand(heads, groups, points, 2).reshape(-1).float()
 
@@ -60,7 +65,9 @@ class _Views:
 class SpatialCrossAttention(nn.Module):
     """Deformable cross-attention from BEV queries to the image features of the views that see them."""
 
-    def __init__(self, channels: int, num_heads: int, num_anchors: int, num_points: int) -> None:
+    def __init__(
+        self, channels: int, num_heads: int, num_anchors: int, num_points: int, offset_init: str = "detr"
+    ) -> None:
         super().__init__()
         if channels % num_heads:
             raise ValueError(f"channels {channels} must be divisible by num_heads {num_heads}")
@@ -70,7 +77,8 @@ class SpatialCrossAttention(nn.Module):
         self.output_proj = nn.Linear(channels, channels)
         nn.init.zeros_(self.sampling_offsets.weight)
         with torch.no_grad():
-            self.sampling_offsets.bias.copy_(_direction_bias(num_heads, num_anchors, num_points))
+            first = 0 if offset_init == "centred" else 1
+            self.sampling_offsets.bias.copy_(_direction_bias(num_heads, num_anchors, num_points, first))
         nn.init.zeros_(self.attention_weights.weight)
         nn.init.zeros_(self.attention_weights.bias)
         nn.init.xavier_uniform_(self.output_proj.weight)
@@ -144,13 +152,13 @@ class DeformableBEVLayer(nn.Module):
     """[self-attention + norm] -> spatial cross-attention + residual + norm -> FFN + residual + norm."""
 
     def __init__(self, channels, num_heads, num_anchors, num_points, ffn_channels, grid_size,
-                 self_attention, self_attention_points, dropout) -> None:  # fmt: skip
+                 self_attention, self_attention_points, dropout, offset_init="detr") -> None:  # fmt: skip
         super().__init__()
         self.self_attn = (
             BEVSelfAttention(channels, num_heads, self_attention_points, grid_size) if self_attention else None
         )
         self.norm_sa = nn.LayerNorm(channels) if self_attention else None
-        self.cross_attn = SpatialCrossAttention(channels, num_heads, num_anchors, num_points)
+        self.cross_attn = SpatialCrossAttention(channels, num_heads, num_anchors, num_points, offset_init)
         self.norm_ca = nn.LayerNorm(channels)
         self.ffn = nn.Sequential(
             nn.Linear(channels, ffn_channels), nn.ReLU(inplace=True), nn.Dropout(dropout),
@@ -185,6 +193,13 @@ class DeformableBEVEncoder(nn.Module):
         dropout: dropout rate.
         rebatch: process per view only the queries it sees (default). ``False`` sends every query
             through every view (same result, for benchmarks and tests).
+        query_sharing: ``cell`` (default, BEVFormer and the paper: one learned query and position per cell) or
+            ``radius``: one per distinct distance of a cell from the body origin, shared by the cells of that
+            ring, so the BEV rotates with the rig (yaw-equivariant on a symmetric rig, which the DFT descriptor's
+            rotation invariance relies on; experiments/results/deformable_review.md, finding 1).
+        offset_init: ``detr`` (default, Deformable-DETR: the points of a head start 1 .. P feature pixels from the
+            anchor's projection) or ``centred`` (0 .. P-1: each head's first point starts at the projection
+            itself, as the vanilla encoder samples; finding 2).
 
     ``forward(features (B, V, C, h, w), batch) -> (B, out_channels, X, Y)``.
     """
@@ -207,8 +222,15 @@ class DeformableBEVEncoder(nn.Module):
         self_attention_points: int = 4,
         dropout: float = 0.0,
         rebatch: bool = True,
+        query_sharing: str = "cell",
+        offset_init: str = "detr",
     ) -> None:
         super().__init__()
+        if query_sharing not in QUERY_SHARINGS:
+            raise ValueError(f"encoder.query_sharing: expected one of {QUERY_SHARINGS}, got {query_sharing!r}")
+        if offset_init not in OFFSET_INITS:
+            raise ValueError(f"encoder.offset_init: expected one of {OFFSET_INITS}, got {offset_init!r}")
+        self.query_sharing, self.offset_init = query_sharing, offset_init
         self.in_channels = int(in_channels)
         self.out_channels = C = int(out_channels)
         self.bev_range = float(bev_range)
@@ -223,17 +245,34 @@ class DeformableBEVEncoder(nn.Module):
             "anchors", pillar_points(self.grid_size, self.bev_range, self.z_range, self.num_anchors).float(),
             persistent=False,
         )  # (Q, N_h, 3), query q = i * Y + j; fixed, computed once  # fmt: skip
-        self.query = nn.Parameter(0.1 * torch.randn(Q, C))
-        self.pos = nn.Parameter(0.1 * torch.randn(Q, C))
+        if query_sharing == "radius":
+            # ring of cell q = i * Y + j: its squared distance from the origin in cell units (exact: (k + 1/2)^2 is a
+            # multiple of 1/4), so every rotation by 90 deg maps a cell onto one of the same ring
+            c = torch.arange(self.grid_size, dtype=torch.float64) - (self.grid_size - 1) / 2
+            _, ring = torch.unique((c[:, None] ** 2 + c[None, :] ** 2).reshape(-1), return_inverse=True)
+            self.register_buffer("query_row", ring, persistent=False)  # (Q,) long: row of the query tables
+            rows = int(ring.max()) + 1  # 32 x 32 grid: 109 rings
+        else:
+            self.query_row = None
+            rows = Q
+        self.query = nn.Parameter(0.1 * torch.randn(rows, C))  # (rows, C) learned queries
+        self.pos = nn.Parameter(0.1 * torch.randn(rows, C))  # (rows, C) learned positional embeddings
         self.value_proj = nn.Linear(self.in_channels, C)
         nn.init.xavier_uniform_(self.value_proj.weight)
         nn.init.zeros_(self.value_proj.bias)
         ffn = int(ffn_channels) if ffn_channels else 2 * C
         self.layers = nn.ModuleList(
             DeformableBEVLayer(C, self.num_heads, self.num_anchors, self.num_points, ffn, self.grid_size,
-                               bool(self_attention), int(self_attention_points), float(dropout))
+                               bool(self_attention), int(self_attention_points), float(dropout), offset_init)
             for _ in range(int(num_layers))
         )  # fmt: skip
+
+    def query_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-cell learned queries and positions, each (Q, C), cell q = i * Y + j (rows shared by a ring under
+        ``query_sharing=radius``)."""
+        if self.query_row is None:
+            return self.query, self.pos
+        return self.query[self.query_row], self.pos[self.query_row]
 
     # -- geometry ---------------------------------------------------------------------------------
     def reference_points(self, batch: Mapping[str, torch.Tensor], image_hw: tuple[int, int], dtype=torch.float32):
@@ -271,8 +310,8 @@ class DeformableBEVEncoder(nn.Module):
         B = features.shape[0]
         views = self._views(batch, image_hw, tuple(features.shape[-2:]), features.dtype)
         value = self._value(features)
-        query = self.query.unsqueeze(0).expand(B, -1, -1)
-        pos = self.pos.unsqueeze(0)
+        query, pos = self.query_tables()
+        query, pos = query.unsqueeze(0).expand(B, -1, -1), pos.unsqueeze(0)
         for layer in self.layers:
             query = layer(query, pos, value, views)
         S = self.grid_size
@@ -291,8 +330,9 @@ class DeformableBEVEncoder(nn.Module):
         views = self._views(batch, image_hw, tuple(features.shape[-2:]), features.dtype)
         value = self._value(features)
         ca = self.layers[layer].cross_attn
-        Q, C = self.query.shape
-        q_sel = (self.query + self.pos)[views.index]  # (BV, L, C)
+        query, pos = self.query_tables()
+        Q, C = query.shape
+        q_sel = (query + pos)[views.index]  # (BV, L, C)
         loc, _ = ca.locations_and_weights(q_sel, views)  # (BV, L, H, N, 2)
         R, L, H, N, _ = loc.shape
         # one query per sampling point with a unit weight: MSDA returns the sample itself
