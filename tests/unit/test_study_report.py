@@ -304,3 +304,17 @@ def test_bad_comparison_metric_is_refused_with_the_key(tmp_path, bad):
     p.write_text(p.read_text().replace("{a: a, b: b,", f"{{a: a, b: b, metric: '{bad}',", 1))
     with pytest.raises(StudyError, match=r"comparisons\[0\]\.metric: expected R@n .* or yaw<D"):
         load_study(p)
+
+
+def test_radius_table_pools_k_and_n_over_the_runs():
+    from bevpr.study.report import radius_markdown
+
+    radius = {
+        "a": [
+            {"seed": 0, "curve": [{"radius_m": 1.0, "k": 3, "n": 4}, {"radius_m": 2.0, "k": 5, "n": 5}]},
+            {"seed": 1, "curve": [{"radius_m": 1.0, "k": 1, "n": 4}, {"radius_m": 2.0, "k": 4, "n": 5}]},
+        ]
+    }
+    md = radius_markdown(radius).splitlines()
+    assert md[0] == "| arm | runs | 1 m | 2 m |"
+    assert md[2] == "| a | 2 | 50.0 (4/8) | 90.0 (9/10) |"

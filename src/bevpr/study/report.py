@@ -168,6 +168,23 @@ def yaw_markdown(yaw: dict) -> str:
     return "\n".join(lines)
 
 
+def radius_markdown(radius: dict) -> str:
+    """R@5 per revisit radius and arm, pooled over the arm's runs: k/n (%), k and n summed over the seeds (a query
+    is evaluated at radius r iff its nearest database frame is within r)."""
+    radii = sorted({p["radius_m"] for per in radius.values() for c in per for p in c["curve"]})
+    lines = ["| arm | runs | " + " | ".join(f"{r:g} m" for r in radii) + " |", "|---|---|" + "---|" * len(radii)]
+    for arm, per in radius.items():
+        k = {r: 0 for r in radii}
+        n = {r: 0 for r in radii}
+        for c in per:
+            for p in c["curve"]:
+                k[p["radius_m"]] += p["k"]
+                n[p["radius_m"]] += p["n"]
+        cells = [f"{_pct(k[r] / n[r])} ({k[r]}/{n[r]})" if n[r] else "-" for r in radii]
+        lines.append(f"| {arm} | {len(per)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def runs_markdown(runs: list[dict]) -> str:
     lines = ["| run | kind | status | wall time | precision | commit |", "|---|---|---|---|---|---|"]
     for r in runs:
@@ -281,6 +298,10 @@ def write_report(study: Study, items: list[RunItem], out_dir: Path, command: str
         ]
     if ext["yaw"]:
         md += ["", "## Yaw", "", yaw_markdown(ext["yaw"])]
+    if ext["radius"]:
+        md += ["", "## R@5 vs revisit radius", "", radius_markdown(ext["radius"]), "",
+               "R@5 in % (k/n summed over the arm's runs) of the queries whose nearest database frame lies within the "
+               "radius; a query counts when one of its top 5 retrieved frames lies within it."]  # fmt: skip
     md += ["", "## Runs", "", runs_markdown(runs)]
     if missing:
         md += ["", "## Not run yet", "", *[f"- {m}" for m in missing]]
