@@ -157,11 +157,14 @@ class QueryTable:
     path: Path
     sessions: dict[str, dict[str, np.ndarray]]
 
-    def hits(self, session: str, n: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """(query ids of the evaluated queries, their R@n hits) of a session at the revisit radius."""
+    def _session(self, session: str) -> dict[str, np.ndarray]:
         if session not in self.sessions:
             raise KeyError(f"{self.path}: no queries of session '{session}' (has {sorted(self.sessions)})")
-        s = self.sessions[session]
+        return self.sessions[session]
+
+    def hits(self, session: str, n: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """(query ids of the evaluated queries, their R@n hits) of a session at the revisit radius."""
+        s = self._session(session)
         ev = s["has_positive"]
         rank = s["first_correct_rank"][ev]
         return s["query_id"][ev], (rank > 0) & (rank <= n)
@@ -170,9 +173,7 @@ class QueryTable:
         """(query ids of the evaluated queries, localized with a yaw error under ``max_deg`` degrees): top-1
         correct and its relative yaw error (degrees) below the threshold. A clear error when the run wrote no yaw
         error for its correct queries (the test dropped its polar BEVs)."""
-        if session not in self.sessions:
-            raise KeyError(f"{self.path}: no queries of session '{session}' (has {sorted(self.sessions)})")
-        s = self.sessions[session]
+        s = self._session(session)
         ev = s["has_positive"]
         ok, err = s["top1_correct"][ev], s["yaw_err_deg"][ev]
         if ok.any() and not np.isfinite(err[ok]).any():

@@ -111,31 +111,22 @@ def group_key(run: Run) -> str:
         c["datamodule"] = {k: v for k, v in c["datamodule"].items() if k not in ("seed", "data")}
     if isinstance(c.get("data"), dict):
         c["data"] = {k: v for k, v in c["data"].items() if k != "root"}
-    for path in OFF_MEANS_ABSENT:
-        c = _drop_if_off(c, path)
+    for path in OFF_MEANS_ABSENT:  # a block that is there but disabled
+        c = _drop_at(c, path, lambda v: isinstance(v, dict) and not v.get("enabled", False))
     for path, default in DEFAULT_MEANS_ABSENT:
-        c = _drop_if_default(c, path, default)
+        c = _drop_at(c, path, lambda v, d=default: v == d)
     return json.dumps(c, sort_keys=True, default=str)
 
 
-def _drop_if_default(c: dict, path: tuple[str, ...], default) -> dict:
-    """``c`` without the key at ``path`` when it holds ``default`` (copies along the path)."""
+def _drop_at(c: dict, path: tuple[str, ...], drop) -> dict:
+    """``c`` without the entry at ``path`` when ``drop(entry)`` holds (copies along the path; a path that is not
+    there leaves ``c`` as it is)."""
     head = c.get(path[0])
     if len(path) == 1:
-        return {k: v for k, v in c.items() if k != path[0]} if head == default else c
+        return {k: v for k, v in c.items() if k != path[0]} if path[0] in c and drop(head) else c
     if not isinstance(head, dict):
         return c
-    return {**c, path[0]: _drop_if_default(head, path[1:], default)}
-
-
-def _drop_if_off(c: dict, path: tuple[str, ...]) -> dict:
-    """``c`` without the block at ``path`` when that block has ``enabled`` false (copies along the path)."""
-    if not isinstance(c.get(path[0]), dict):
-        return c
-    if len(path) == 1:
-        block = c[path[0]]
-        return {k: v for k, v in c.items() if k != path[0]} if not block.get("enabled", False) else c
-    return {**c, path[0]: _drop_if_off(c[path[0]], path[1:])}
+    return {**c, path[0]: _drop_at(head, path[1:], drop)}
 
 
 class QuerySetMismatch(ValueError):

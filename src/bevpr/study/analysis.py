@@ -38,7 +38,7 @@ from bevpr.evaluation.statistics import (
 from bevpr.reporting.run_files import BLOCK_M, MissingColumn, read_query_table
 from bevpr.reporting.runs import QuerySetMismatch
 from bevpr.study.runner import run_status
-from bevpr.study.spec import Drop, Metric, RunItem, Side, Study
+from bevpr.study.spec import R_AT_1, Drop, Metric, RunItem, Side, Study
 
 ALPHA = 0.05
 
@@ -149,11 +149,10 @@ def _pairs(a: SideHits, b: SideHits) -> list[tuple[int, int]]:
 
 
 def compare_sides(
-    study: Study, index: dict, a: Side, b: Side, metric: Metric | int = 1, n_boot: int = 10000
+    study: Study, index: dict, a: Side, b: Side, met: Metric = R_AT_1, n_boot: int = 10000
 ) -> dict | None:
-    """McNemar per paired row and the paired bootstrap of A - B of ``metric`` (a :class:`Metric`, or n for R@n);
-    None when a side has no finished run."""
-    met = metric if isinstance(metric, Metric) else Metric(f"R@{metric}", int(metric))
+    """McNemar per paired row and the paired bootstrap of A - B of the metric ``met`` (default R@1); None when a
+    side has no finished run."""
     ha = side_hits(study, index, a.arm, a.on, a.session, met.n, yaw_max_deg=met.yaw_max_deg)
     if ha is None:
         return None

@@ -112,6 +112,8 @@ class Metric:
         return self.label if self.yaw_max_deg is None else f"top-1 correct with yaw error < {self.yaw_max_deg:g} deg"
 
 
+R_AT_1 = Metric()  # the default metric of a comparison
+
 _METRIC = re.compile(r"R@(?P<n>[1-9][0-9]*)|yaw<(?P<deg>[0-9]+(?:\.[0-9]+)?)")
 
 
@@ -131,7 +133,7 @@ class Comparison:
     a: Side
     b: Side
     claim: Claim | None = None
-    metric: Metric = Metric()
+    metric: Metric = R_AT_1
 
 
 @dataclass(frozen=True)
