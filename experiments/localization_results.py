@@ -155,11 +155,11 @@ def score(s: dict) -> tuple:
     return (s["within_2m_5deg"]["k"], -(c["median_position_error_m"] / 0.3 + c["median_heading_error_deg"] / 1.0))
 
 
-def tune_pose(loc, m, q, top_k):
-    """Grid search on val -> (PoseConfig with the chosen fusion, the grid's rows)."""
+def tune_pose(loc, m, q, top_k, grid=None):
+    """Grid search on val -> (PoseConfig with the chosen fusion, the grid's rows); ``grid``: pose.bev_grid_size."""
     rows, best = [], None
     for values in itertools.product(*POSE_GRID.values()):
-        kw = dict(zip(POSE_GRID, values))
+        kw = dict(zip(POSE_GRID, values), bev_grid_size=grid)
         res = localize(loc, m, q, top_k, PoseConfig(**kw), True)
         for r, b in FUSE_GRID:
             s = summarize(post_process(res, q, m, fuse=(r, b)), q, m)
@@ -180,17 +180,26 @@ def tune_hmm(results, q, m, fuse):
 
 def timings(loc, m, q_entry, pose: PoseConfig, top_k: int, batches: int = 8) -> dict:
     """CPU ms per query on one thread, interleaved on the same test batches: descriptor (forward with the
-    BEV), retrieval alone, retrieval + pose for the top-k."""
+    model's BEV), retrieval alone, retrieval + pose for the top-k. With ``pose.bev_grid_size`` the finer
+    pose BEV is one more encoder pass: timed as the forward with it minus the forward without it, on the
+    same batch, and counted in ``pose``."""
     ds = loc.dataset(q_entry["root"], q_entry["session"], q_entry["region"])
-    loc.map = m
-    t = {"descriptor": 0.0, "retrieval": 0.0, "retrieval_plus_pose": 0.0}
+    loc.map, loc.pose = m, pose
+    finer = loc.pose_bev_encoder() is not None
+    t = {"descriptor": 0.0, "retrieval": 0.0, "retrieval_plus_pose": 0.0, "pose_bev_pass": 0.0}
     n = 0
     for i, batch in enumerate(loc._loader(ds, 16, 0)):
         if i >= batches:
             break
+        loc.pose = pose
         c = time.process_time()
-        out = loc.embed(batch, want_bev=True)
-        t["descriptor"] += time.process_time() - c
+        out = loc.embed(batch, want_bev=not finer)
+        d = time.process_time() - c
+        t["descriptor"] += d
+        if finer:
+            c = time.process_time()
+            out = loc.embed(batch, want_bev=True)
+            t["pose_bev_pass"] += time.process_time() - c - d
         for key, p in (("retrieval", None), ("retrieval_plus_pose", pose)):
             loc.pose, loc.rerank = p, p is not None
             c = time.process_time()
@@ -198,7 +207,7 @@ def timings(loc, m, q_entry, pose: PoseConfig, top_k: int, batches: int = 8) -> 
             t[key] += time.process_time() - c
         n += len(out["descriptor"])
     ms = {k: 1e3 * v / n for k, v in t.items()}
-    ms["pose"] = ms["retrieval_plus_pose"] - ms["retrieval"]
+    ms["pose"] = ms["retrieval_plus_pose"] - ms["retrieval"] + ms["pose_bev_pass"]
     ms["pose_share_of_descriptor"] = ms["pose"] / ms["descriptor"]
     ms["queries"] = n
     return ms
@@ -219,6 +228,7 @@ def main(argv=None) -> None:
     ap.add_argument("--sessions", nargs="+", default=SESSIONS, help="test-region sessions for the re-ranking table")
     ap.add_argument("--top-k", type=int, default=5)
     ap.add_argument("--bev-dims", type=int, default=8)
+    ap.add_argument("--pose-grid", type=int, default=None, help="pose.bev_grid_size (default: the encoder's grid)")
     ap.add_argument("--cache", default=str(DEFAULT_CACHE))
     ap.add_argument("--out", default="experiments/localization_results.json")
     ap.add_argument("--render-only", action="store_true", help="rewrite the .md from an existing --out json")
@@ -230,10 +240,10 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     torch.set_grad_enabled(False)
     t0 = time.time()
-    loc = Localizer.from_checkpoint(a.checkpoint)
+    loc = Localizer.from_checkpoint(a.checkpoint, pose=PoseConfig(bev_grid_size=a.pose_grid))
     sha = checkpoint_sha1(loc.checkpoint_path)
     ck = torch.load(loc.checkpoint_path, map_location="cpu", weights_only=False)
-    cache = Path(a.cache)
+    cache = Path(a.cache) if a.pose_grid is None else Path(a.cache) / f"pose_grid{a.pose_grid}"
     entry = lambda s, r: load_or_embed(loc, sha, s, r, cache)  # noqa: E731
     maps = {r: make_map(loc, entry("db", r), a.bev_dims) for r in ("val", "test")}
     qv, qt = entry("query", "val"), entry("query", "test")
@@ -250,6 +260,7 @@ def main(argv=None) -> None:
             "session": "db",
             "frames": {r: len(m) for r, m in maps.items()},
             "bev_dims": maps["test"].bev_projection.dims,
+            "bev_grid": int(maps["test"].bev.shape[-1]),
             "bev_explained_variance": maps["test"].bev_projection.explained,
             "bev_kb_per_place": maps["test"].bev[0].nbytes / 1024,
         },
@@ -259,7 +270,7 @@ def main(argv=None) -> None:
         "variants": {},
     }
     # 1. settings on val
-    pose, grid_rows = tune_pose(loc, maps["val"], qv, a.top_k)
+    pose, grid_rows = tune_pose(loc, maps["val"], qv, a.top_k, a.pose_grid)
     fuse = (pose.fuse_radius_m, pose.fuse_beta)
     no_fuse = dataclasses.replace(pose, fuse_radius_m=0.0)
     val_rerank = localize(loc, maps["val"], qv, a.top_k, no_fuse, True)

@@ -501,3 +501,64 @@ def test_cli_on_an_own_rig_recording(ckpt, tmp_path):
         s = run_localization(compose("localize", overrides=over))
     assert s["queries"] == 3 and s["map_frames"] == 3 and np.isfinite(s["median_position_error_m"])
     assert (tmp_path / "out" / "localize.json").is_file() and (tmp_path / "out" / "trajectory.png").is_file()
+
+
+# ------------------------------------------------------------------------------------------------ finer pose BEV
+def test_encoder_at_another_grid_shares_its_weights(loc):
+    enc = loc.model.encoder
+    same, finer = enc.at_grid(enc.grid_size), enc.at_grid(2 * enc.grid_size)
+    assert all(a is b for a, b in zip(finer.parameters(), enc.parameters()))
+    assert finer.voxels.shape[0] == 4 * enc.voxels.shape[0] and enc.grid_size == 16  # the original is untouched
+    ds = loc.dataset(loc.map.dataset_root, "query", "test")
+    batch = torch.utils.data.default_collate([ds[i] for i in range(3)])
+    with torch.inference_mode():
+        plain = loc.model.outputs(batch, keep_bev=True)
+        again = loc.model.outputs(batch, keep_bev=True, bev_encoder=same)
+        fine = loc.model.outputs(batch, keep_bev=True, bev_encoder=finer)
+    assert torch.equal(again["bev"], plain["bev"])
+    assert torch.equal(fine["descriptor"], plain["descriptor"]) and fine["bev"].shape[-2:] == (32, 32)
+    with pytest.raises(ValueError, match="grid_size must be a positive integer"):
+        enc.at_grid(0)
+
+
+def test_finer_pose_grid_recovers_a_half_cell_move(ckpt, loc, tmp_path):
+    """A 2 m move is half a cell of the model's 16-cell grid (4 m) but a whole cell of a 32-cell pose
+    grid, where the equivariant vanilla BEV moves exactly: the pose on the finer grid recovers it."""
+    from dataclasses import replace
+
+    fine = Localizer.from_checkpoint(ckpt, pose=replace(loc.pose, bev_grid_size=32, fuse_radius_m=0.0))
+    m = fine.build_map(loc.map.dataset_root, "db", region="test", batch_size=8)
+    assert m.bev.shape[-2:] == (32, 32) and fine.pose_grid_size == 32
+    ds = fine.dataset(m.dataset_root, "db", "test")
+    for i in (2, 5):
+        for dx, dy in ((2.0, 0.0), (0.0, -2.0)):
+            s = ds[i]
+            T = s["T_body_cam"].numpy().copy()
+            T[:, 0, 3] += dx
+            T[:, 1, 3] += dy
+            s["T_body_cam"] = torch.from_numpy(T)
+            r = fine.localize(s, top_k=len(m))[0]
+            j = int(np.flatnonzero(r.db_indices == i)[0])
+            y = float(m.yaws[i])
+            expect = m.positions[i] - np.array(
+                [math.cos(y) * dx - math.sin(y) * dy, math.sin(y) * dx + math.cos(y) * dy]
+            )
+            err = np.hypot(r.candidates["x"][j] - expect[0], r.candidates["y"][j] - expect[1])
+            assert err < 0.25, (i, dx, dy, err)
+    # the map keeps the finer BEVs: a localizer on the model's own grid refuses it, naming the setting
+    path = fine.save_map(tmp_path / "fine_map")
+    with pytest.raises(MapMismatchError, match=r"32 x 32-cell BEVs.*16 x 16 cells.*pose\.bev_grid_size"):
+        Localizer.from_checkpoint(ckpt).load_map(path)
+
+
+def test_finer_pose_grid_needs_a_grid_free_encoder(world, tmp_path):
+    from bevpr.errors import ConfigError
+    from bevpr.inference.pose import PoseConfig
+
+    over = ["encoder=deformable", "encoder.grid_size=8", "encoder.num_layers=1", "aggregator.crop=8"]
+    lz = Localizer.from_checkpoint(
+        save_checkpoint(train_cfg(world.parent, *over), tmp_path / "d.ckpt"), pose=PoseConfig(bev_grid_size=16)
+    )
+    ds = lz.dataset(world, "query", "test")
+    with pytest.raises(ConfigError, match=r"pose\.bev_grid_size=16: the DeformableBEVEncoder encoder's weights"):
+        lz.embed(torch.utils.data.default_collate([ds[0]]))

@@ -10,11 +10,14 @@ from __future__ import annotations
 import torch
 
 
-def embed_outputs(model: torch.nn.Module, batch: dict, want_bev: bool = True) -> dict[str, torch.Tensor]:
+def embed_outputs(
+    model: torch.nn.Module, batch: dict, want_bev: bool = True, bev_encoder: torch.nn.Module | None = None
+) -> dict[str, torch.Tensor]:
     """Outputs of a :class:`~bevpr.models.place_model.PlaceModel` on a batch: ``descriptor`` (B, D);
     BEV models also ``polar_bev`` (B, C', R, S) (fused, as the model's) and, with ``want_bev``,
-    ``bev`` (B, C, X, Y), the visual Cartesian BEV (rows body +x, columns body +y)."""
+    ``bev`` (B, C, X, Y), the visual Cartesian BEV (rows body +x, columns body +y); from ``bev_encoder``
+    when given (same image features; e.g. :meth:`VanillaBEVEncoder.at_grid` for a finer pose BEV)."""
     if not model.is_bev or not want_bev:
         return dict(model(batch))
-    out = model.outputs(batch, keep_bev=True)  # the model's own forward (precision included)
+    out = model.outputs(batch, keep_bev=True, bev_encoder=bev_encoder)  # the model's forward (precision included)
     return {"descriptor": out["descriptor"], "polar_bev": out["polar_bev"], "bev": out["bev"]}

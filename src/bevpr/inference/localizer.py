@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from bevpr.data.format import PlaceDatasetError, read_dataset
+from bevpr.errors import ConfigError
 from bevpr.geometry.transforms import wrap_angle
 from bevpr.inference.batch import as_batch, check_batch
 from bevpr.inference.checkpoint import LoadedModel, descriptor_dim, load_place_model, model_fingerprint
@@ -89,6 +90,7 @@ class Localizer:
         self.rerank = bool(rerank)
         self.confidence = confidence
         self._bev_reader: RowReader | None = None  # reads the candidates' BEVs without mapping the file
+        self._pose_encoders: dict[int, torch.nn.Module] = {}  # pose.bev_grid_size -> encoder at that grid
         enc = getattr(model, "encoder", None)
         self.bev_range = float(getattr(enc, "bev_range", (self.cfg.get("data") or {}).get("bev_range", 0.0)) or 0.0)
 
@@ -148,6 +150,33 @@ class Localizer:
             dataset, batch_size=int(batch_size), shuffle=False, num_workers=int(num_workers), collate_fn=_collate
         )
 
+    @property
+    def pose_grid_size(self) -> int | None:
+        """Cells per side of the Cartesian BEVs that poses are estimated on (and the map stores):
+        ``pose.bev_grid_size``, or the encoder's grid; None without pose estimation or a BEV grid."""
+        if self.pose is None:
+            return None
+        return self.pose.bev_grid_size or getattr(getattr(self.model, "encoder", None), "grid_size", None)
+
+    def pose_bev_encoder(self) -> torch.nn.Module | None:
+        """The encoder at ``pose.bev_grid_size`` sharing the model's weights, or None (the model's own BEV)."""
+        g = None if self.pose is None else self.pose.bev_grid_size
+        enc = getattr(self.model, "encoder", None)
+        if g is None or g == getattr(enc, "grid_size", None):
+            return None
+        if int(g) != g or g <= 0:
+            raise ConfigError(f"pose.bev_grid_size: expected a positive integer (cells per side) or null, got {g!r}")
+        if g not in self._pose_encoders:
+            at_grid = getattr(enc, "at_grid", None)
+            if at_grid is None:
+                raise ConfigError(
+                    f"pose.bev_grid_size={g}: the {type(enc).__name__} encoder's weights depend on its "
+                    f"{getattr(enc, 'grid_size', '?')}-cell grid (one learned query per cell), so it cannot "
+                    "render another grid; use pose.bev_grid_size=null, or a vanilla-encoder model"
+                )
+            self._pose_encoders[g] = at_grid(int(g)).to(self.device).eval()
+        return self._pose_encoders[g]
+
     def _to_device(self, batch: Mapping) -> dict:
         return {k: (v.to(self.device) if torch.is_tensor(v) else v) for k, v in batch.items()}
 
@@ -161,7 +190,8 @@ class Localizer:
         want_bev = self.pose is not None if want_bev is None else want_bev
         batch = self.as_batch(batch)
         check_batch(batch, self.is_bev, self.needs_lidar)
-        out = embed_outputs(self.model, self._to_device(batch), want_bev=want_bev)
+        bev_encoder = self.pose_bev_encoder() if want_bev else None
+        out = embed_outputs(self.model, self._to_device(batch), want_bev=want_bev, bev_encoder=bev_encoder)
         res = {"descriptor": out["descriptor"].float()}
         for k in ("polar_bev", "bev"):
             if k in out:
@@ -221,6 +251,13 @@ class Localizer:
         diffs = [f"{k}: map {theirs.get(k)!r} vs model {v!r}" for k, v in mine.items() if theirs.get(k) != v]
         if m.descriptors.shape[1] != mine["descriptor_dim"]:
             diffs.append(f"descriptor array width: map {m.descriptors.shape[1]} vs model {mine['descriptor_dim']}")
+        grid = self.pose_grid_size
+        if not diffs and m.bev is not None and grid is not None and m.bev.shape[-1] != grid:
+            raise MapMismatchError(
+                f"{source} keeps {m.bev.shape[-2]} x {m.bev.shape[-1]}-cell BEVs but this localizer estimates "
+                f"poses on {grid} x {grid} cells (pose.bev_grid_size={self.pose.bev_grid_size}); rebuild the "
+                f"map with this setting (map.rebuild=true) or set pose.bev_grid_size={m.bev.shape[-1]}"
+            )
         if diffs:
             ck = m.meta.get("checkpoint")
             raise MapMismatchError(

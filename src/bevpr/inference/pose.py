@@ -59,6 +59,12 @@ class PoseConfig:
             shift towards zero; the gain is fitted on val (least squares on correctly retrieved
             queries), never on test. (1, 1): none.
         num_rings: rings of the polar BEV used for the coarse yaw (sectors: the model's S).
+        bev_grid_size: cells per side of the Cartesian BEV that poses are estimated on (None: the
+            encoder's own grid). A finer grid over the same square, rendered by the encoder with its
+            trained weights (:meth:`~bevpr.models.encoders.vanilla_bev.VanillaBEVEncoder.at_grid`;
+            encoders whose weights depend on the grid cannot) and stored in the map; it costs one more
+            encoder pass per query (the backbone pass is shared) and ``(bev_grid_size / X)^2`` the map's
+            BEV storage and the correlation time.
     """
 
     # the defaults of the Python API and of conf/pose/bev.yaml (which reads them from here); whiten,
@@ -73,6 +79,7 @@ class PoseConfig:
     fuse_beta: float = 100.0
     translation_gain: tuple[float, float] = (1.0, 1.0)
     num_rings: int = 16
+    bev_grid_size: int | None = None
 
 
 @dataclass

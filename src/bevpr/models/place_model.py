@@ -92,17 +92,21 @@ class PlaceModel(nn.Module):
     def forward(self, batch: dict) -> dict[str, torch.Tensor]:
         return self.outputs(batch)
 
-    def outputs(self, batch: dict, keep_bev: bool = False) -> dict[str, torch.Tensor]:
+    def outputs(
+        self, batch: dict, keep_bev: bool = False, bev_encoder: torch.nn.Module | None = None
+    ) -> dict[str, torch.Tensor]:
         """:meth:`forward`'s dict; with ``keep_bev`` (BEV models) also ``bev``, the visual Cartesian BEV
-        (B, C, X, Y) the polar BEV was resampled from (metric pose, export)."""
+        (B, C, X, Y) the polar BEV was resampled from (metric pose, export). ``bev_encoder`` (with
+        ``keep_bev``): ``bev`` comes from this encoder instead, on the same image features (one backbone
+        pass), e.g. the encoder at a finer grid for metric pose; the descriptor is unchanged."""
         with autocast(self.precision, next(self.parameters()).device):
-            out = self._forward(batch, keep_bev)
+            out = self._forward(batch, keep_bev, bev_encoder)
         out["descriptor"] = as_fp32(out["descriptor"])  # what FAISS and the losses get
         if "branch_descriptors" in out:
             out["branch_descriptors"] = {k: as_fp32(v) for k, v in out["branch_descriptors"].items()}
         return out
 
-    def _forward(self, batch: dict, keep_bev: bool = False) -> dict[str, torch.Tensor]:
+    def _forward(self, batch: dict, keep_bev: bool = False, bev_encoder=None) -> dict[str, torch.Tensor]:
         out: dict = {}
         if not self.is_bev:
             fmap = self.encoder(self.backbone(batch[keys.PANORAMA]), batch)
@@ -112,9 +116,10 @@ class PlaceModel(nn.Module):
                 out["branch_descriptors"] = branches
             out["descriptor"] = desc
             return out
-        bev = self.bev(batch)
+        feats = self.image_features(batch[keys.IMAGES])
+        bev = as_fp32(self.encoder(feats, batch))
         if keep_bev:
-            out["bev"] = bev
+            out["bev"] = bev if bev_encoder is None else as_fp32(bev_encoder(feats, batch))
         polar = self.to_polar(bev)
         if self.fusion is not None:
             polar = self.fusion(polar, batch)

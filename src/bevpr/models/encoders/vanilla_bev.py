@@ -9,6 +9,7 @@ Convolutions then compress the height dimension into a Cartesian BEV (B, C_out, 
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 
 import torch
@@ -79,6 +80,24 @@ class VanillaBEVEncoder(nn.Module):
                 nn.GELU(),
             ]
         self.compress = nn.Sequential(*layers)
+
+    def at_grid(self, grid_size: int) -> VanillaBEVEncoder:
+        """This encoder over a ``grid_size`` x ``grid_size`` grid of the same square (cells of
+        ``2 bev_range / grid_size`` metres), sharing its weights (the same module objects, not copies).
+
+        No learned parameter depends on the grid: the voxel centres are geometry and the layers are
+        convolutions and per-channel norms. Metric pose uses it for a finer Cartesian BEV than the
+        descriptor's (``pose.bev_grid_size``); the convolutions then span fewer metres than in training.
+        """
+        if int(grid_size) <= 0:
+            raise ValueError(f"at_grid: grid_size must be a positive integer, got {grid_size!r}")
+        finer = copy.copy(self)  # shallow: parameters and submodules are shared
+        finer._buffers = dict(self._buffers)
+        finer._modules = dict(self._modules)
+        finer.grid_size = int(grid_size)
+        voxels = pillar_points(finer.grid_size, self.bev_range, self.z_range, self.num_heights)
+        finer.register_buffer("voxels", voxels.permute(1, 0, 2).reshape(-1, 3).to(self.voxels), persistent=False)
+        return finer
 
     def sample_volume(self, features: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The geometric step before any learned layer (Eq. 1).
