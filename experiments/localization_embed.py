@@ -78,6 +78,11 @@ def embed(loc: Localizer, root: Path, session: str, region: str, batch_size: int
     }
 
 
+def cache_for(cache: Path, pose_grid: int | None) -> Path:
+    """The cache folder of embeddings whose BEVs are on ``pose.bev_grid_size`` cells (None: the model's grid)."""
+    return Path(cache) if pose_grid is None else Path(cache) / f"pose_grid{pose_grid}"
+
+
 def entry_path(cache: Path, sha: str, session: str, region: str) -> Path:
     return cache / sha / f"{session}-{region}.pt"
 

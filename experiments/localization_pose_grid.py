@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from localization_embed import DEFAULT_CACHE, checkpoint_sha1, load_or_embed
+from localization_embed import DEFAULT_CACHE, cache_for, checkpoint_sha1, load_or_embed
 from localization_results import localize, make_map, post_process
 from scipy.stats import wilcoxon
 
@@ -43,10 +43,9 @@ def side(path: Path, cache: Path) -> dict:
     kw = dict(r["tuned_on_val"]["pose"])
     kw["translation_gain"] = tuple(kw["translation_gain"])
     pose = PoseConfig(**kw)
-    grid = pose.bev_grid_size
     loc = Localizer.from_checkpoint(r["checkpoint"], pose=pose)
     sha = checkpoint_sha1(loc.checkpoint_path)
-    c = cache if grid is None else cache / f"pose_grid{grid}"
+    c = cache_for(cache, pose.bev_grid_size)
     m = make_map(loc, load_or_embed(loc, sha, "db", "test", c), r["map"]["bev_dims"])
     q = load_or_embed(loc, sha, "query", "test", c)
     res = localize(loc, m, q, r["top_k"], dataclasses.replace(pose, fuse_radius_m=0.0), True)
@@ -100,12 +99,7 @@ def compare(A: dict, B: dict) -> dict:
             "a_smaller_share": float(np.mean(a < b)),
             "wilcoxon_p": float(wilcoxon(a, b).pvalue),
         }
-    out["within_2m_5deg"] = {
-        "a": int(A["ok"].sum()),
-        "b": int(B["ok"].sum()),
-        "n": int(len(both)),
-        **mcnemar_exact(A["ok"], B["ok"]),
-    }
+    out["within_2m_5deg"] = {"a": int(A["ok"].sum()), "b": int(B["ok"].sum()), **mcnemar_exact(A["ok"], B["ok"])}
     out["retrieved_R@1"] = {
         "a": int(A["retrieved"].sum()),
         "b": int(B["retrieved"].sum()),

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from localization_embed import DEFAULT_CACHE, checkpoint_sha1, load_or_embed
+from localization_embed import DEFAULT_CACHE, cache_for, checkpoint_sha1, load_or_embed
 from localization_report import render_markdown
 
 from bevpr.data.files import atomic_write_text
@@ -243,7 +243,7 @@ def main(argv=None) -> None:
     loc = Localizer.from_checkpoint(a.checkpoint, pose=PoseConfig(bev_grid_size=a.pose_grid))
     sha = checkpoint_sha1(loc.checkpoint_path)
     ck = torch.load(loc.checkpoint_path, map_location="cpu", weights_only=False)
-    cache = Path(a.cache) if a.pose_grid is None else Path(a.cache) / f"pose_grid{a.pose_grid}"
+    cache = cache_for(Path(a.cache), a.pose_grid)
     entry = lambda s, r: load_or_embed(loc, sha, s, r, cache)  # noqa: E731
     maps = {r: make_map(loc, entry("db", r), a.bev_dims) for r in ("val", "test")}
     qv, qt = entry("query", "val"), entry("query", "test")

@@ -1,6 +1,6 @@
 # python -m bevpr.study vanilla_vs_deformable_12ep     (tab:vpr_result again, at the training length that converges)
 # training_length found the deformable encoder under-trained by the 3-epoch recipe (12 vs 3 epochs: +17.4 R@1,
-# Holm p 0.0002, McNemar 3/3 seeds; experiments/results/training_length.md). This is vanilla_vs_deformable with
+# Holm p 0.0008 over its 4 comparisons, McNemar 3/3 seeds; experiments/results/training_length.md). This is vanilla_vs_deformable with
 # trainer.max_epochs=12 (the LR decay follows: epoch 8). The RGB arms are training_length's (same name and
 # overrides: the run folders are shared, finished runs are not retrained).
 order: 0.7             # run order of `python -m bevpr.study all`: after training_length and deformable_fixes

@@ -64,9 +64,8 @@ class VanillaBEVEncoder(nn.Module):
         self.z_range = (float(z_range[0]), float(z_range[1]))
         self.grid_size = int(grid_size)
         self.num_heights = int(num_heights)
-        voxels = pillar_points(self.grid_size, self.bev_range, self.z_range, self.num_heights)
         # voxel index h * X * Y + i * Y + j; computed once, moves with the module, not saved
-        self.register_buffer("voxels", voxels.permute(1, 0, 2).reshape(-1, 3).float(), persistent=False)
+        self.register_buffer("voxels", self._voxel_centres(self.grid_size), persistent=False)
         pad = compress_kernel // 2
         layers: list[nn.Module] = [
             nn.Conv2d(self.in_channels * self.num_heights, self.out_channels, compress_kernel, padding=pad, bias=False),
@@ -92,12 +91,15 @@ class VanillaBEVEncoder(nn.Module):
         if int(grid_size) <= 0:
             raise ValueError(f"at_grid: grid_size must be a positive integer, got {grid_size!r}")
         finer = copy.copy(self)  # shallow: parameters and submodules are shared
-        finer._buffers = dict(self._buffers)
-        finer._modules = dict(self._modules)
+        finer._buffers = dict(self._buffers)  # its own voxel buffer only
         finer.grid_size = int(grid_size)
-        voxels = pillar_points(finer.grid_size, self.bev_range, self.z_range, self.num_heights)
-        finer.register_buffer("voxels", voxels.permute(1, 0, 2).reshape(-1, 3).to(self.voxels), persistent=False)
+        finer.register_buffer("voxels", self._voxel_centres(finer.grid_size).to(self.voxels), persistent=False)
         return finer
+
+    def _voxel_centres(self, grid_size: int) -> torch.Tensor:
+        """(N_z * X * Y, 3) float32 voxel centres (body frame, metres), index h * X * Y + i * Y + j."""
+        voxels = pillar_points(grid_size, self.bev_range, self.z_range, self.num_heights)
+        return voxels.permute(1, 0, 2).reshape(-1, 3).float()
 
     def sample_volume(self, features: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The geometric step before any learned layer (Eq. 1).
