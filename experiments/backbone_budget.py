@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bevpr.data.files import atomic_write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -127,7 +129,7 @@ def main(argv=None) -> int:
                 f.write(json.dumps(row) + "\n")
             print(f"seed {seed} {name}: val R@1 {row['val_R@1_k']}/{row['val_R@1_n']} ({row['train_wall_s']:.0f} s)")
         summary = summarize(done_runs(args.results), a, b)
-        args.results.with_suffix(".summary.json").write_text(json.dumps(summary, indent=1))
+        atomic_write_text(args.results.with_suffix(".summary.json"), json.dumps(summary, indent=1))
         print(json.dumps(summary["per_seed_mcnemar"], indent=1))
     return 0
 
