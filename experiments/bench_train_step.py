@@ -227,6 +227,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     load0 = load_average()
     cases = [Case(m, pr, args.override) for m in args.models for pr in args.precisions]
+    from bevpr.allocator import apply_from_config
+
+    allocator = apply_from_config(cases[0].cfg)  # as bevpr.train does (cpu_allocator=system via --override)
     batches: dict[str, tuple] = {}
     for c in cases:  # the same batch for both precisions of a model
         if c.name not in batches:
@@ -283,7 +286,8 @@ def main(argv=None) -> int:
         "commit": git_commit(),
         "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
         "machine": {"platform": platform.platform(), "torch": torch.__version__, "threads": torch.get_num_threads(),
-                    "cpu_count": os.cpu_count(), "load_average_start": load0, "load_average_end": load_average()},
+                    "cpu_count": os.cpu_count(), "load_average_start": load0, "load_average_end": load_average(),
+                    "cpu_allocator": allocator},
         "method": f"median of {args.repeats} interleaved manual steps after {args.warmup} warm-up; same batch per model",
         "overrides": args.override,
         "results": results,

@@ -123,6 +123,9 @@ def run_evaluation(cfg: DictConfig) -> dict:
 
     if cfg.split not in ("test", "val"):
         raise ConfigError(f"split must be 'test' or 'val', got '{cfg.split}'")
+    from bevpr.allocator import apply_from_config
+
+    apply_from_config(cfg)  # this run's own choice (not the checkpoint's): a property of the process, not the model
     module, train_cfg = load_module(cfg.ckpt_path)
     merged = merge_into_checkpoint_config(OmegaConf.create(train_cfg), cfg, user_added_keys())
     datamodule = build_datamodule(module, merged)

@@ -69,6 +69,9 @@ def run_training(cfg: DictConfig) -> dict:
     output_dir.mkdir(parents=True, exist_ok=True)
     from bevpr.models.precision import resolve_config_precision
 
+    from bevpr.allocator import apply_from_config
+
+    apply_from_config(cfg)  # before the first large tensor: glibc reuses freed blocks (fewer page faults)
     resolve_config_precision(cfg)  # `auto` -> the machine's choice, logged; config, checkpoint and results record it
     (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     ckpt = resolve_ckpt_path(cfg.get("ckpt_path"), output_dir, Path(cfg.paths.root))  # a bad one fails first

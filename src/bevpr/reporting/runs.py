@@ -13,7 +13,7 @@ import yaml
 from bevpr.reporting.run_files import QueryTable, read_query_table
 
 log = logging.getLogger(__name__)
-IGNORED_FOR_GROUPING = ("seed", "paths", "ckpt_path", "test_after_fit")
+IGNORED_FOR_GROUPING = ("seed", "paths", "ckpt_path", "test_after_fit", "cpu_allocator")
 # config blocks added after runs were made, whose disabled state is the behaviour of those older runs: a disabled
 # block is left out of the grouping key, so a run made before the block existed groups with one made after
 OFF_MEANS_ABSENT = (("datamodule", "augment", "rig"),)

@@ -1,0 +1,64 @@
+"""The process's CPU memory allocator: let glibc reuse freed large blocks instead of page-faulting new ones.
+
+PyTorch has no caching allocator on CPU: every tensor is ``malloc``-ed and ``free``-d. glibc serves blocks
+above its mmap threshold (dynamic, at most 32 MB on 64-bit) with a fresh ``mmap`` and returns them with
+``munmap``, and trims the top of its heap when more than the trim threshold is free. A training step allocates
+and frees tens of such tensors (a 16-place batch's polar BEV, 16 x 128 x 40 x 120 fp32, is 39 MB, and its
+gradients, spectra and temporaries are as large), so every step page-faults in hundreds of MB of zeroed pages:
+measured on the default training, about 200,000 minor faults a second and 23% of the process's CPU time in the
+kernel (``make train``: 130 s system of 567 s CPU).
+
+``cpu_allocator: reuse`` (a key of ``conf/train.yaml`` and ``conf/evaluate.yaml``) raises both thresholds with ``mallopt`` so
+freed blocks stay in the heap and the next step reuses them. The cost is memory: the heap keeps up to the
+largest step's working set (peak resident memory about 20% higher on the default step). ``system`` leaves
+glibc's defaults. Not glibc (macOS, musl): nothing changes, and the log says so.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import platform
+
+from bevpr.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+CHOICES = ("reuse", "system")
+# glibc's mallopt parameter numbers (malloc.h)
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+# Blocks up to 1 GiB come from the heap; up to 1 GiB of free heap top is kept. Larger than any tensor of the
+# CPU recipes, small enough that a one-off huge buffer (a map's descriptor matrix) still goes back to the OS.
+REUSE_BYTES = 1 << 30
+
+
+def configure_cpu_allocator(mode: str | None) -> str:
+    """Apply ``cpu_allocator`` (``reuse`` | ``system``; None means ``system``) to this process; returns what
+    was done, for the log. Raises :class:`ConfigError` naming ``cpu_allocator`` for any other value.
+
+    Process-wide and inherited by forked DataLoader workers. Call it once, before the first large tensor."""
+    mode = "system" if mode in (None, "", "null") else str(mode)
+    if mode not in CHOICES:
+        raise ConfigError(f"cpu_allocator={mode!r}: expected one of {', '.join(CHOICES)}")
+    if mode == "system":
+        return "cpu_allocator=system: the C library's default malloc thresholds"
+    libc_name, _ = platform.libc_ver()
+    if libc_name != "glibc":
+        return f"cpu_allocator=reuse: not glibc ({libc_name or 'unknown C library'}); allocator left as it is"
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    ok = libc.mallopt(_M_MMAP_THRESHOLD, REUSE_BYTES) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, REUSE_BYTES) == 1
+    if not ok:  # pragma: no cover - glibc accepts both values on every platform we know
+        return "cpu_allocator=reuse: glibc refused mallopt; allocator left as it is"
+    return (
+        f"cpu_allocator=reuse: glibc keeps freed blocks up to {REUSE_BYTES >> 20} MiB in the heap "
+        "(mmap and trim thresholds raised; fewer page faults, higher peak memory)"
+    )
+
+
+def apply_from_config(cfg) -> str:
+    """``configure_cpu_allocator(cfg.cpu_allocator)`` and log the outcome (training, evaluation)."""
+    msg = configure_cpu_allocator(cfg.get("cpu_allocator") if cfg is not None else None)
+    log.info(msg)
+    return msg
