@@ -90,8 +90,10 @@ def main(argv=None) -> int:
         "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip(),
         "command": " ".join(["experiments/precision_agreement.py", *(argv if argv is not None else sys.argv[1:])]),
     }  # fmt: skip
+    from bevpr.data.files import atomic_write_text
+
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=1))
+    atomic_write_text(args.out, json.dumps(report, indent=1))
     print(json.dumps(report, indent=1))
     return 0
 
