@@ -41,6 +41,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
+from bevpr.data.files import atomic_write_text
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.geometry.transforms import rot_z
 from bevpr.models.aggregators import DFTHead
@@ -239,7 +240,7 @@ def profile_stage(fn, path: Path, repeats: int = 2) -> str:
         for _ in range(repeats):
             fn()
         prof.stop()
-    path.write_text(prof.output_text(unicode=False, color=False))
+    atomic_write_text(path, prof.output_text(unicode=False, color=False))
     return str(path)
 
 
@@ -381,7 +382,9 @@ def main(argv=None) -> int:
             info, res = setting_train_batch(warmup, repeats, args.synthetic_channels)
         report["settings"][name] = {"config": info, "results": res}
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2))  # after every setting: a partial run keeps its results
+        atomic_write_text(
+            args.out, json.dumps(report, indent=2)
+        )  # after every setting: a partial run keeps its results
     targets = {}
     for name, s in report["settings"].items():
         r = s["results"]
@@ -411,7 +414,7 @@ def main(argv=None) -> int:
                 ),
             }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2))
+    atomic_write_text(args.out, json.dumps(report, indent=2))
     print_table(report)
     print(f"wrote {args.out}")
     return 0

@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bevpr.data.files import atomic_write_text
+
 CHUNK = 8192
 
 
@@ -122,5 +124,5 @@ def prepare(args) -> None:
         "distractors_s": round(time.time() - t1, 1),
         "seed": args.seed,
     }
-    (out / "info.json").write_text(json.dumps(info, indent=1))
+    atomic_write_text(out / "info.json", json.dumps(info, indent=1))
     print(json.dumps(info, indent=1))

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bevpr.data.files import atomic_write_text
 from bevpr.evaluation.statistics import wilson_interval
 
 
@@ -20,7 +21,7 @@ def count(mask: np.ndarray) -> dict:
 def write_results(results: dict, out: Path) -> None:
     """<out>.json, <out>.md (tables) and <out>.png (top-1 agreement vs single-query latency)."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    (out.with_suffix(".json")).write_text(json.dumps(results, indent=1, default=float))
+    atomic_write_text(out.with_suffix(".json"), json.dumps(results, indent=1, default=float))
     d = results["data"]
     lines = [
         f"# Map index at scale: {d['places']:,} places (retrieval only)",
@@ -67,7 +68,7 @@ def write_results(results: dict, out: Path) -> None:
         + ", ".join(f"{n} {r['build']['build_mem_mb']['VmHWM']:.0f}" for n, r in results["indexes"].items())
         + ".",
     ]
-    (out.with_suffix(".md")).write_text("\n".join(lines) + "\n")
+    atomic_write_text(out.with_suffix(".md"), "\n".join(lines) + "\n")
     _plot(results, out.with_suffix(".png"))
 
 

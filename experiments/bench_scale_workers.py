@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bevpr.data.files import atomic_write_text
+
 
 def _mem() -> dict:
     """VmRSS / RssAnon / RssFile / VmHWM of this process, MB."""
@@ -43,7 +45,7 @@ def worker_build(args) -> None:
     t, c = time.perf_counter(), time.process_time()
     MapIndex.build(args.index, chunks(), IndexSpec(**cfg["spec"]), packing=packing, progress=False)
     res = {"build_s": time.perf_counter() - t, "build_cpu_s": time.process_time() - c, "build_mem_mb": _mem()}
-    Path(args.report).write_text(json.dumps(res))
+    atomic_write_text(args.report, json.dumps(res))
 
 
 def worker_query(args) -> None:
@@ -92,4 +94,4 @@ def worker_query(args) -> None:
             }
         )
     res = {"mem_base_mb": base, "mem_loaded_mb": loaded, "index_meta": idx.meta, "settings": rows}
-    Path(args.report).write_text(json.dumps(res))
+    atomic_write_text(args.report, json.dumps(res))

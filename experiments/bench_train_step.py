@@ -44,6 +44,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from bevpr.data.files import atomic_write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {  # name -> train overrides
     "deformable": ["encoder=deformable"],
@@ -267,7 +269,7 @@ def main(argv=None) -> int:
             with profile(activities=[ProfilerActivity.CPU]) as prof:
                 c.step()
             table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=40)
-            (args.profile / f"{c.name.replace('+', '_')}_{c.precision}.txt").write_text(table)
+            atomic_write_text(args.profile / f"{c.name.replace('+', '_')}_{c.precision}.txt", table)
     ratios = {}
     for m in args.models:
         a, b = results.get(f"{m}/32-true"), results.get(f"{m}/bf16-mixed")
@@ -294,7 +296,7 @@ def main(argv=None) -> int:
         "ratios": ratios,
     }  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=1))
+    atomic_write_text(args.out, json.dumps(report, indent=1))
     print_table(report)
     print(f"wrote {args.out}")
     return 0

@@ -29,6 +29,7 @@ from omegaconf import OmegaConf
 from scipy.spatial import cKDTree
 from scipy.stats import binomtest
 
+from bevpr.data.files import atomic_write_text
 from bevpr.data.format import read_dataset
 from bevpr.data.synthetic import ensure_synthetic
 
@@ -121,7 +122,7 @@ def write_docs(path: Path, result: dict) -> None:
     if a not in text or b not in text:
         raise ValueError(f"{path}: no {a} ... {b} block to rewrite")
     head, rest = text.split(a, 1)
-    path.write_text(head + a + "\n" + markdown(result) + "\n" + b + rest.split(b, 1)[1])
+    atomic_write_text(path, head + a + "\n" + markdown(result) + "\n" + b + rest.split(b, 1)[1])
 
 
 def main() -> None:
@@ -172,7 +173,7 @@ def main() -> None:
         "wall_s": round(time.time() - t0, 1),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
     print(f"written {args.out}")
     if args.docs:
         write_docs(args.docs, result)

@@ -15,6 +15,8 @@ import re
 import sys
 from pathlib import Path
 
+from bevpr.data.files import atomic_write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "docs" / "localization.md", ROOT / "docs" / "maps.md"]
 LOC = ROOT / "experiments" / "localization_results.json"
@@ -189,7 +191,7 @@ def main(argv=None) -> None:
         if new != old:
             stale.append(str(doc.relative_to(ROOT)))
             if not a.check:
-                doc.write_text(new)
+                atomic_write_text(doc, new)
     if a.check and stale:
         print("out of date:", ", ".join(stale), "(run python experiments/localization_docs.py)")
         sys.exit(1)

@@ -17,6 +17,8 @@ import re
 import sys
 from pathlib import Path
 
+from bevpr.data.files import atomic_write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 RES = ROOT / "experiments" / "results"
 BLOCK = re.compile(r"(<!-- perf: (?P<name>\w+) -->\n)(?P<body>.*?)(<!-- /perf -->)", re.S)
@@ -152,7 +154,7 @@ def main(argv=None) -> int:
     new = BLOCK.sub(sub, text)
     if args.check:
         return int(new != text)
-    args.doc.write_text(new)
+    atomic_write_text(args.doc, new)
     return 0
 
 

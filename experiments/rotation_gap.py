@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -24,6 +23,7 @@ import torch
 from bevpr.data import keys
 from bevpr.data.augment import yaw_matrix
 from bevpr.data.datamodule import resolve_dataset_root
+from bevpr.data.files import atomic_write_text
 from bevpr.data.format import read_dataset
 from bevpr.localize import Localizer
 from bevpr.models.yaw import estimate_yaw
@@ -110,7 +110,7 @@ def main() -> None:
                 f"query-db revisits within 2 m, {name.replace('_', ' ')}: {m.sum()} pairs, median gap {np.median(g[m]):.4f}"
             )
     if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1))
+        atomic_write_text(args.out, json.dumps(res, indent=1))
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import bevpr  # noqa: F401  (registers OmegaConf resolvers)
 from bevpr.cli import hydra_entry, run_cli
+from bevpr.data.files import atomic_write_text
 from bevpr.data.inputs import build_datamodule
 
 log = logging.getLogger(__name__)
@@ -67,13 +68,12 @@ def run_training(cfg: DictConfig) -> dict:
 
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
-    from bevpr.models.precision import resolve_config_precision
-
     from bevpr.allocator import apply_from_config
+    from bevpr.models.precision import resolve_config_precision
 
     apply_from_config(cfg)  # before the first large tensor: glibc reuses freed blocks (fewer page faults)
     resolve_config_precision(cfg)  # `auto` -> the machine's choice, logged; config, checkpoint and results record it
-    (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     ckpt = resolve_ckpt_path(cfg.get("ckpt_path"), output_dir, Path(cfg.paths.root))  # a bad one fails first
     L.seed_everything(int(cfg.seed), workers=True)
 

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback
 
+from bevpr.data.files import atomic_write_text
 from bevpr.evaluation.retrieval import flat_metrics
 from bevpr.evaluation.split_eval import evaluate_split
 
@@ -270,7 +271,7 @@ class DataWaitMonitor(Callback):
             "first_batch_wait_s": self.first_wait,
             "epochs": self.history,
         }
-        (out / "data_wait.json").write_text(json.dumps(summary, indent=1))
+        atomic_write_text(out / "data_wait.json", json.dumps(summary, indent=1))
         log.info(
             "data waiting: %.1f%% of step time (%.1fs of %.1fs; first batches %s s)",
             100 * self.share,
