@@ -8,7 +8,7 @@ defaults:
 
 ckpt_path: ???
 split: test                # test | val
-cpu_allocator: system      # reuse | system (bevpr.allocator): this process's malloc thresholds, not the model's
+cpu_allocator: reuse       # reuse | system (bevpr.allocator): this process's malloc thresholds, not the model's
 data: {}                   # merged into the checkpoint's data config
 datamodule:
   num_workers: 2

@@ -5,13 +5,14 @@ above its mmap threshold (dynamic, at most 32 MB on 64-bit) with a fresh ``mmap`
 ``munmap``, and trims the top of its heap when more than the trim threshold is free. A training step allocates
 and frees tens of such tensors (a 16-place batch's polar BEV, 16 x 128 x 40 x 120 fp32, is 39 MB, and its
 gradients, spectra and temporaries are as large), so every step page-faults in hundreds of MB of zeroed pages:
-measured on the default training, about 200,000 minor faults a second and 23% of the process's CPU time in the
-kernel (``make train``: 130 s system of 567 s CPU).
+about 200,000 minor faults a second in a vanilla study training here, and 23% of the CPU time of a
+``make train`` in the kernel (130 s system of 567 s CPU; ``experiments/results/make_train_timing.txt``).
 
-``cpu_allocator: reuse`` (a key of ``conf/train.yaml`` and ``conf/evaluate.yaml``) raises both thresholds with ``mallopt`` so
-freed blocks stay in the heap and the next step reuses them. The cost is memory: the heap keeps up to the
-largest step's working set (peak resident memory about 20% higher on the default step). ``system`` leaves
-glibc's defaults. Not glibc (macOS, musl): nothing changes, and the log says so.
+``cpu_allocator: reuse`` (the default of ``conf/train.yaml`` and ``conf/evaluate.yaml``) raises both thresholds
+with ``mallopt`` so freed blocks stay in the heap and the next step reuses them. The cost is memory: the heap keeps up to the
+largest step's working set. ``experiments/bench_allocator.py`` measures both on the default training step
+(results: ``experiments/results/cpu_allocator.json``). ``system`` leaves glibc's defaults (and is what a config
+without the key gets). Not glibc (macOS, musl): nothing changes, and the log says so.
 """
 
 from __future__ import annotations
