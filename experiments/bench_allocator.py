@@ -61,14 +61,17 @@ def train_child(mode: str, run_root: Path) -> dict:
     row = run_child([sys.executable, "-m", "bevpr.train", f"cpu_allocator={mode}", f"hydra.run.dir={run_dir}"])
     summary = json.loads((run_dir / "test_summary.json").read_text())
     session = next(iter(summary["sessions"]))
-    row["test_R@1"] = summary["sessions"][session].get("R@1")
+    r1 = summary["sessions"][session]["R@1"]
+    row["test_R@1"] = {"k": r1["k"], "n": r1["n"]}  # not a median: listed per child
     row["run_dir"] = str(run_dir)
     return row
 
 
 def _ratios(rows: list[dict]) -> dict:
     out = {}
-    keys = [k for k in rows[0] if isinstance(rows[0][k], (int, float)) and k != "pair"]
+    keys = [
+        k for k in rows[0] if isinstance(rows[0][k], (int, float)) and not isinstance(rows[0][k], bool) and k != "pair"
+    ]
     for k in keys:
         med = {m: statistics.median(r[k] for r in rows if r["mode"] == m) for m in MODES}
         out[k] = {"system": med["system"], "reuse": med["reuse"],

@@ -4,7 +4,8 @@ Each table sits between ``<!-- perf: NAME -->`` and ``<!-- /perf -->``; NAME is 
 ``train_step`` (experiments/results/train_step_{before,after}.json), ``bench_bev``
 (experiments/results/bench_bev_precision.json), ``backbone_budget``
 (experiments/results/backbone_budget.summary.json), ``precision_agreement``
-(experiments/results/precision_agreement.json). A missing results file renders as a line saying so.
+(experiments/results/precision_agreement.json), ``cpu_allocator`` (experiments/results/cpu_allocator.json and
+cpu_allocator_train.json). A missing results file renders as a line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
 """
@@ -134,8 +135,56 @@ def precision_agreement() -> str:
             f"{doc['val_R@1_bf16']['n']} (commit {doc['commit']}).\n")  # fmt: skip
 
 
+ALLOC_ROWS = (  # (key in the medians, label, format)
+    ("step_wall_s", "training step, wall s (median of the child's steps)", "{:.3f}"),
+    ("step_cpu_s", "training step, CPU s", "{:.3f}"),
+    ("backward_cpu_s", "backward, CPU s", "{:.3f}"),
+    ("wall_s", "whole child process, wall s", "{:.1f}"),
+    ("user_s", "whole child process, user CPU s", "{:.1f}"),
+    ("sys_s", "whole child process, system CPU s", "{:.1f}"),
+    ("minor_faults", "minor page faults", "{:,.0f}"),
+    ("max_rss_mb", "peak resident memory, MB", "{:,.0f}"),
+)
+
+
+def cpu_allocator() -> str:
+    out = []
+    for name, what in (("cpu_allocator.json", "step"), ("cpu_allocator_train.json", "train")):
+        doc = _load(name)
+        if doc is None or what not in doc:
+            out.append(f"(no `{what}` measurement in experiments/results/{name} yet)\n")
+            continue
+        part = doc[what]
+        n = len(part["children"]) // 2
+        title = (
+            "the default model's training step (bench_train_step.py, deformable, bf16-mixed)"
+            if what == "step"
+            else "the whole default training (`python -m bevpr.train`, world cached: what `make train` runs)"
+        )
+        out.append(
+            f"**{title}**: {n} child process(es) per allocator, alternating; command `{doc['command']}`, "
+            f"commit {doc['commit']}, {doc['cpu_count']} cores, load average "
+            f"{doc['load_average_start'][0]:.1f} -> {doc['load_average_end'][0]:.1f}. Medians per side:\n"
+        )
+        out += ["| | system | reuse | reuse / system |", "|---|---|---|---|"]
+        for key, label, fmt in ALLOC_ROWS:
+            m = part["medians"].get(key)
+            if m is None or m["system"] is None:
+                continue
+            ratio = "" if m["reuse_over_system"] is None else f"{m['reuse_over_system']:.2f}"
+            out.append(f"| {label} | {fmt.format(m['system'])} | {fmt.format(m['reuse'])} | {ratio} |")
+        r1 = [f"{c['mode']} {c['test_R@1']['k']}/{c['test_R@1']['n']}" for c in part["children"]
+              if isinstance(c.get("test_R@1"), dict) and "k" in c["test_R@1"]]  # fmt: skip
+        if r1:
+            out.append(
+                f"\nTest R@1 of each trained model (same seed, same config but the allocator): {', '.join(r1)}."
+            )
+        out.append("")
+    return "\n".join(out)
+
+
 RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": backbone_budget,
-          "precision_agreement": precision_agreement}  # fmt: skip
+          "precision_agreement": precision_agreement, "cpu_allocator": cpu_allocator}  # fmt: skip
 
 
 def main(argv=None) -> int:
