@@ -5,7 +5,9 @@ alternating (so drifting load hits both alike); per child the process's user and
 page faults and peak resident memory (``getrusage`` of the child):
 
 - ``step``: ``experiments/bench_train_step.py`` (the default model's training step, stage by stage) with
-  ``--override cpu_allocator=...``; its median step times are read from its results file.
+  ``--override cpu_allocator=...``; its median step times are read from its results file. With
+  ``--fp32-baseline`` each pair also runs the step in ``32-true`` with glibc's defaults (the step before bf16
+  and the allocator), and ``reuse_over_system_32_true`` is the default step against it.
 - ``train`` (``--train``): the whole default training, ``python -m bevpr.train`` (what ``make train`` runs),
   with the world already cached; wall time from start to exit.
 
@@ -45,12 +47,17 @@ def run_child(cmd: list[str]) -> dict:
             "minor_faults": ru.ru_minflt, "max_rss_mb": ru.ru_maxrss / 1024}  # fmt: skip
 
 
+FP32_BASELINE = "system-32-true"  # glibc's defaults and fp32: the training step before bf16 and the allocator
+
+
 def step_child(mode: str, repeats: int, tmp: Path) -> dict:
+    allocator, precision = ("system", "32-true") if mode == FP32_BASELINE else (mode, "bf16-mixed")
     out = tmp / f"step_{mode}_{time.monotonic_ns()}.json"
-    cmd = [sys.executable, "experiments/bench_train_step.py", "--models", "deformable", "--precisions", "bf16-mixed",
-           "--repeats", str(repeats), "--lightning-steps", "0", "--override", f"cpu_allocator={mode}", "--out", str(out)]  # fmt: skip
+    cmd = [sys.executable, "experiments/bench_train_step.py", "--models", "deformable", "--precisions", precision,
+           "--repeats", str(repeats), "--lightning-steps", "0", "--override", f"cpu_allocator={allocator}",
+           "--out", str(out)]  # fmt: skip
     row = run_child(cmd)
-    res = json.loads(out.read_text())["results"]["deformable/bf16-mixed"]
+    res = json.loads(out.read_text())["results"][f"deformable/{precision}"]
     row["step_wall_s"], row["step_cpu_s"] = res["wall_s"]["step"], res["cpu_s"]["step"]
     row["backward_cpu_s"] = res["cpu_s"]["backward"]
     return row
@@ -72,10 +79,13 @@ def _ratios(rows: list[dict]) -> dict:
     keys = [
         k for k in rows[0] if isinstance(rows[0][k], (int, float)) and not isinstance(rows[0][k], bool) and k != "pair"
     ]
+    modes = list(dict.fromkeys(r["mode"] for r in rows))
     for k in keys:
-        med = {m: statistics.median(r[k] for r in rows if r["mode"] == m) for m in MODES}
-        out[k] = {"system": med["system"], "reuse": med["reuse"],
-                  "reuse_over_system": med["reuse"] / med["system"] if med["system"] else None}  # fmt: skip
+        med = {m: statistics.median(r[k] for r in rows if r["mode"] == m) for m in modes}
+        out[k] = {**med, "reuse_over_system": med["reuse"] / med["system"] if med["system"] else None}
+        if FP32_BASELINE in med:  # the default (bf16-mixed, reuse) against fp32 with glibc's defaults
+            base = med[FP32_BASELINE]
+            out[k]["reuse_over_system_32_true"] = med["reuse"] / base if base else None
     return out
 
 
@@ -84,6 +94,8 @@ def main(argv=None) -> int:
     p.add_argument("--pairs", type=int, default=2, help="children per allocator in each measurement")
     p.add_argument("--repeats", type=int, default=5, help="steps per step-bench child")
     p.add_argument("--train", action="store_true", help="also time whole default trainings (about 5 min each)")
+    p.add_argument("--fp32-baseline", action="store_true",
+                   help=f"step measurement: a third child per pair, '{FP32_BASELINE}' (fp32, glibc's defaults)")  # fmt: skip
     p.add_argument("--run-root", type=Path, default=ROOT / "outputs" / "bench_allocator")
     p.add_argument("--out", type=Path, default=ROOT / "experiments" / "results" / "cpu_allocator.json")
     args = p.parse_args(argv)
@@ -93,8 +105,9 @@ def main(argv=None) -> int:
            "method": "alternating child processes (system, reuse, system, reuse, ...); medians per side"}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         rows = []
+        step_modes = (*MODES, FP32_BASELINE) if args.fp32_baseline else MODES
         for i in range(args.pairs):
-            for mode in MODES:
+            for mode in step_modes:
                 rows.append({"pair": i, "mode": mode, **step_child(mode, args.repeats, Path(tmp))})
                 print(f"step  {mode:6s} {rows[-1]}", flush=True)
         doc["step"] = {"children": rows, "medians": _ratios(rows)}
@@ -110,9 +123,7 @@ def main(argv=None) -> int:
     for name in ("step", "train"):
         if name in doc:
             for k, v in doc[name]["medians"].items():
-                print(
-                    f"{name}: {k}: system {v['system']:.4g}, reuse {v['reuse']:.4g}, reuse/system {v['reuse_over_system']:.3f}"
-                )
+                print(f"{name}: {k}: " + ", ".join(f"{m} {x:.4g}" for m, x in v.items() if x is not None))
     print(f"wrote {args.out}")
     return 0
 

@@ -166,19 +166,25 @@ def cpu_allocator() -> str:
             f"commit {doc['commit']}, {doc['cpu_count']} cores, load average "
             f"{doc['load_average_start'][0]:.1f} -> {doc['load_average_end'][0]:.1f}. Medians per side:\n"
         )
-        out += ["| | system | reuse | reuse / system |", "|---|---|---|---|"]
+        base = any("system-32-true" in m for m in part["medians"].values())
+        head = "| | system | reuse | reuse / system |" + (
+            " fp32, system | reuse (bf16) / fp32, system |" if base else ""
+        )
+        out += [head, "|---|---|---|---|" + ("---|---|" if base else "")]
         for key, label, fmt in ALLOC_ROWS:
             m = part["medians"].get(key)
             if m is None or m["system"] is None:
                 continue
             ratio = "" if m["reuse_over_system"] is None else f"{m['reuse_over_system']:.2f}"
-            out.append(f"| {label} | {fmt.format(m['system'])} | {fmt.format(m['reuse'])} | {ratio} |")
+            row = f"| {label} | {fmt.format(m['system'])} | {fmt.format(m['reuse'])} | {ratio} |"
+            if base:
+                r32 = m.get("reuse_over_system_32_true")
+                row += f" {fmt.format(m['system-32-true'])} | {'' if r32 is None else f'{r32:.2f}'} |"
+            out.append(row)
         r1 = [f"{c['mode']} {c['test_R@1']['k']}/{c['test_R@1']['n']}" for c in part["children"]
               if isinstance(c.get("test_R@1"), dict) and "k" in c["test_R@1"]]  # fmt: skip
         if r1:
-            out.append(
-                f"\nTest R@1 of each trained model (same seed, same config but the allocator): {', '.join(r1)}."
-            )
+            out.append(f"\nTest R@1 of each trained model (same seed, same config but the allocator): {', '.join(r1)}.")
         out.append("")
     return "\n".join(out)
 
