@@ -155,14 +155,14 @@ def cpu_allocator() -> str:
             out.append(f"(no `{what}` measurement in experiments/results/{name} yet)\n")
             continue
         part = doc[what]
-        n = len(part["children"]) // 2
+        n = sum(c["mode"] == "system" for c in part["children"])
         title = (
-            "the default model's training step (bench_train_step.py, deformable, bf16-mixed)"
+            "the default model's training step (bench_train_step.py, deformable, bf16-mixed; the fp32 column 32-true)"
             if what == "step"
             else "the whole default training (`python -m bevpr.train`, world cached: what `make train` runs)"
         )
         out.append(
-            f"**{title}**: {n} child process(es) per allocator, alternating; command `{doc['command']}`, "
+            f"**{title}**: {n} child process(es) per column, alternating; command `{doc['command']}`, "
             f"commit {doc['commit']}, {doc['cpu_count']} cores, load average "
             f"{doc['load_average_start'][0]:.1f} -> {doc['load_average_end'][0]:.1f}. Medians per side:\n"
         )
