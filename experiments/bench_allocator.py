@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 from bevpr.data.files import atomic_write_text
+from bevpr.models.precision import cpu_bf16_path, cpu_model
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = ("system", "reuse")
@@ -102,6 +103,7 @@ def main(argv=None) -> int:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
     doc = {"command": "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
            "commit": commit.stdout.strip(), "cpu_count": os.cpu_count(), "load_average_start": os.getloadavg(),
+           "cpu": {"model": cpu_model(), "bf16": cpu_bf16_path()[1]},
            "method": "alternating child processes (system, reuse, system, reuse, ...); medians per side"}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         rows = []

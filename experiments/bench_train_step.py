@@ -230,6 +230,7 @@ def main(argv=None) -> int:
     load0 = load_average()
     cases = [Case(m, pr, args.override) for m in args.models for pr in args.precisions]
     from bevpr.allocator import apply_from_config
+    from bevpr.models.precision import cpu_bf16_path, cpu_model
 
     allocator = apply_from_config(cases[0].cfg)  # as bevpr.train does (cpu_allocator=system via --override)
     batches: dict[str, tuple] = {}
@@ -289,7 +290,7 @@ def main(argv=None) -> int:
         "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
         "machine": {"platform": platform.platform(), "torch": torch.__version__, "threads": torch.get_num_threads(),
                     "cpu_count": os.cpu_count(), "load_average_start": load0, "load_average_end": load_average(),
-                    "cpu_allocator": allocator},
+                    "cpu_allocator": allocator, "cpu_model": cpu_model(), "cpu_bf16": cpu_bf16_path()[1]},
         "method": f"median of {args.repeats} interleaved manual steps after {args.warmup} warm-up; same batch per model",
         "overrides": args.override,
         "results": results,

@@ -155,6 +155,7 @@ def cpu_allocator() -> str:
             out.append(f"(no `{what}` measurement in experiments/results/{name} yet)\n")
             continue
         part = doc[what]
+        cpu = f" ({doc['cpu']['model']}: {doc['cpu']['bf16']})" if "cpu" in doc else ""
         n = sum(c["mode"] == "system" for c in part["children"])
         title = (
             "the default model's training step (bench_train_step.py, deformable, bf16-mixed; the fp32 column 32-true)"
@@ -163,7 +164,7 @@ def cpu_allocator() -> str:
         )
         out.append(
             f"**{title}**: {n} child process(es) per column, alternating; command `{doc['command']}`, "
-            f"commit {doc['commit']}, {doc['cpu_count']} cores, load average "
+            f"commit {doc['commit']}, {doc['cpu_count']} cores{cpu}, load average "
             f"{doc['load_average_start'][0]:.1f} -> {doc['load_average_end'][0]:.1f}. Medians per side:\n"
         )
         base = any("system-32-true" in m for m in part["medians"].values())

@@ -42,6 +42,19 @@ def _cpu_flags() -> set[str]:
     return set()
 
 
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (``unknown`` where there is none): benchmarks record it, as
+    the same 2 cores may be an AMX machine one day and an AVX512-BF16-only one the next."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "unknown"
+    for line in text.splitlines():
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return "unknown"
+
+
 def cpu_bf16_path() -> tuple[bool, str]:
     """Whether this CPU has a native bf16 path for oneDNN, and the reason (for the log).
 
