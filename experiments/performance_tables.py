@@ -118,6 +118,12 @@ def backbone_budget() -> str:
         )
     for name, s in doc["sides"].items():
         out.append(f"\n{name}: {s['runs']} run(s), pooled val R@1 {s['R@1_pooled']}")
+    runs = RES / "backbone_budget.jsonl"
+    if runs.is_file():
+        rows = [json.loads(line) for line in runs.read_text().splitlines() if line.strip()]
+        walls = ", ".join(f"{r['backbone']} seed {r['seed']} {r['train_wall_s']:.0f} s" for r in rows)
+        out.append(f"\nEvery run: `trainer.max_time={rows[0]['max_time']}`, {rows[0]['precision']}, commit(s) "
+                   f"{', '.join(sorted({r['commit'] for r in rows}))}; training wall time (to the end of fit): {walls}.")  # fmt: skip
     return "\n".join(out) + "\n"
 
 
