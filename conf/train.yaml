@@ -25,8 +25,8 @@ precision: auto       # bf16-mixed | 32-true | 16-mixed | auto: bf16-mixed where
 ckpt_path: null       # resume: `last` (newest last.ckpt of this run dir, else of outputs/train) or a path
 test_after_fit: true  # evaluate the best checkpoint (val/R@1) on the test split at the end
 cpu_allocator: reuse  # reuse | system: glibc keeps freed large blocks in the heap instead of page-faulting new
-                      # ones every step (bevpr.allocator; the default step's wall time x0.73, peak memory x1.2:
-                      # experiments/results/cpu_allocator.json); system: the C library's defaults
+                      # ones every step: faster, more peak memory (bevpr.allocator; measured in docs/performance.md);
+                      # system: the C library's defaults
 
 model:
   num_rings: 40            # polar grid (R, S) of every BEV model: the one definition (lidar.* interpolate it)

@@ -9,10 +9,12 @@ about 200,000 minor faults a second in a vanilla study training here, and 23% of
 ``make train`` in the kernel (130 s system of 567 s CPU; ``experiments/results/make_train_timing.txt``).
 
 ``cpu_allocator: reuse`` (the default of ``conf/train.yaml`` and ``conf/evaluate.yaml``) raises both thresholds
-with ``mallopt`` so freed blocks stay in the heap and the next step reuses them. The cost is memory: the heap keeps up to the
-largest step's working set. ``experiments/bench_allocator.py`` measures both on the default training step
-(results: ``experiments/results/cpu_allocator.json``). ``system`` leaves glibc's defaults (and is what a config
-without the key gets). Not glibc (macOS, musl): nothing changes, and the log says so.
+with ``mallopt`` so freed blocks stay in the heap and the next step reuses them. The cost is memory: the heap
+keeps up to the largest step's working set. ``experiments/bench_allocator.py`` measures both (results:
+``experiments/results/cpu_allocator.json``, ``cpu_allocator_train.json``; tables in docs/performance.md).
+``system`` leaves glibc's settings as they are (its defaults, unless this process already chose ``reuse``:
+mallopt has no "restore"), and is what a config without the key gets. Not glibc (macOS, musl): nothing changes,
+and the log says so.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ def configure_cpu_allocator(mode: str | None) -> str:
     if mode not in CHOICES:
         raise ConfigError(f"cpu_allocator={mode!r}: expected one of {', '.join(CHOICES)}")
     if mode == "system":
-        return "cpu_allocator=system: the C library's default malloc thresholds"
+        return "cpu_allocator=system: the C library's malloc thresholds left as they are (its defaults)"
     libc_name, _ = platform.libc_ver()
     if libc_name != "glibc":
         return f"cpu_allocator=reuse: not glibc ({libc_name or 'unknown C library'}); allocator left as it is"
