@@ -14,7 +14,7 @@ page faults and peak resident memory (``getrusage`` of the child):
 Ratios reuse / system (medians over the children of each side) are printed and written with every child's
 figures to ``--out``. Run it on otherwise idle cores (the load average is recorded).
 
-    python experiments/bench_allocator.py [--pairs 2] [--train] [--out experiments/results/cpu_allocator.json]
+    python experiments/bench_allocator.py [--pairs 2] [--train] [--fp32-baseline] [--out FILE.json]
 """
 
 from __future__ import annotations
@@ -77,9 +77,7 @@ def train_child(mode: str, run_root: Path) -> dict:
 
 def _ratios(rows: list[dict]) -> dict:
     out = {}
-    keys = [
-        k for k in rows[0] if isinstance(rows[0][k], (int, float)) and not isinstance(rows[0][k], bool) and k != "pair"
-    ]
+    keys = [k for k, v in rows[0].items() if isinstance(v, (int, float)) and k != "pair"]
     modes = list(dict.fromkeys(r["mode"] for r in rows))
     for k in keys:
         med = {m: statistics.median(r[k] for r in rows if r["mode"] == m) for m in modes}
@@ -104,7 +102,7 @@ def main(argv=None) -> int:
     doc = {"command": "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
            "commit": commit.stdout.strip(), "cpu_count": os.cpu_count(), "load_average_start": os.getloadavg(),
            "cpu": {"model": cpu_model(), "bf16": cpu_bf16_path()[1]},
-           "method": "alternating child processes (system, reuse, system, reuse, ...); medians per side"}  # fmt: skip
+           "method": "child processes, one per mode in turn, repeated --pairs times; medians per mode"}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         rows = []
         step_modes = (*MODES, FP32_BASELINE) if args.fp32_baseline else MODES

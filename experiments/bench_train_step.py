@@ -44,7 +44,9 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from bevpr.allocator import apply_from_config
 from bevpr.data.files import atomic_write_text
+from bevpr.models.precision import cpu_bf16_path, cpu_model
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {  # name -> train overrides
@@ -229,9 +231,6 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     load0 = load_average()
     cases = [Case(m, pr, args.override) for m in args.models for pr in args.precisions]
-    from bevpr.allocator import apply_from_config
-    from bevpr.models.precision import cpu_bf16_path, cpu_model
-
     allocator = apply_from_config(cases[0].cfg)  # as bevpr.train does (cpu_allocator=system via --override)
     batches: dict[str, tuple] = {}
     for c in cases:  # the same batch for both precisions of a model

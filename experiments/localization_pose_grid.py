@@ -111,8 +111,7 @@ def compare(A: dict, B: dict) -> dict:
 
 
 def _side_text(x: dict) -> str:
-    dims = x.get("bev_dims", "?")  # results of before the key: 8, the default then
-    return f"pose BEV {x['grid']} x {x['grid']} cells, {dims} PCA channels a map place ({x['kb']:.0f} KB)"
+    return f"pose BEV {x['grid']} x {x['grid']} cells, {x['bev_dims']} PCA channels a map place ({x['kb']:.0f} KB)"
 
 
 def render(out: dict) -> str:

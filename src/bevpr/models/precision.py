@@ -30,29 +30,27 @@ PRECISIONS = ("32-true", "bf16-mixed", "16-mixed")
 _AUTOCAST_DTYPE = {"bf16-mixed": torch.bfloat16, "16-mixed": torch.float16}
 
 
-def _cpu_flags() -> set[str]:
-    """x86 feature flags of the first CPU in /proc/cpuinfo (empty where there is none)."""
+def _cpuinfo(field: str) -> str | None:
+    """The value of ``field`` for the first CPU in /proc/cpuinfo (None where there is no such file or field)."""
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return set()
+        return None
     for line in text.splitlines():
-        if line.startswith("flags"):
-            return set(line.split(":", 1)[1].split())
-    return set()
+        if line.startswith(field):
+            return line.split(":", 1)[1].strip()
+    return None
+
+
+def _cpu_flags() -> set[str]:
+    """x86 feature flags of the first CPU in /proc/cpuinfo (empty where there is none)."""
+    return set((_cpuinfo("flags") or "").split())
 
 
 def cpu_model() -> str:
     """The CPU's model name from /proc/cpuinfo (``unknown`` where there is none): benchmarks record it, as
     the same 2 cores may be an AMX machine one day and an AVX512-BF16-only one the next."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return "unknown"
-    for line in text.splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return "unknown"
+    return _cpuinfo("model name") or "unknown"
 
 
 def cpu_bf16_path() -> tuple[bool, str]:
