@@ -3,36 +3,18 @@
 # Holm p 0.0008; experiments/results/training_length.md), so robustness_deploy's deformable rows show the recipe.
 # This is the same deploy-time study on the 12-epoch checkpoints: the arms are training_length's (same names and
 # overrides, so the run folders are shared and nothing is retrained); only the fault evaluations run.
+# Everything not set here (seeds, common, the fault sessions and their units, table, plot) is robustness_deploy's.
+extends: robustness_deploy
 order: 2.5             # run order of `python -m bevpr.study all`: after robustness_deploy
 title: "Robustness at deploy time, 12-epoch models: R@1 vs calibration and synchronization error of the query rig"
-paper: "Sec. IV (Deformable BEV Representation: deformable attention vs inaccurate calibration and synchronization)"
 question: >
   Trained clean for 12 epochs (both encoders converged), does deformable lose less R@1 than vanilla when the query
   rig's cameras are rotated (sigma 1, 2, 4 deg), shifted (0.1, 0.25, 0.5 m) or out of sync (20, 50, 100 ms per camera)?
-seeds: [0, 1, 2]
-common: [callbacks.recall.max_polar_mb=4096]   # as training_length (the run folders' names depend on it)
 arms:
   vanilla_rgb_12ep: {train: [+experiment=table2_vanilla_rgb, trainer.max_epochs=12], minutes: 34, cost: "measured (training_length seeds 0-1: 34.0 min each)"}
   deformable_rgb_12ep: {train: [+experiment=table2_deformable_rgb, trainer.max_epochs=12], minutes: 22.4, cost: "measured (training_length seed 0, alone: 22.4 min)"}
 fault_draws:
-  draws: [0, 1, 2]
-  minutes: 3.7          # measured: robustness_deploy's evaluations alone, 3.3-4.2 min (db + 9 x 686 queries);
-                        # the renders of new draws are counted apart (--dry-run, budget.md)
-  zero: test:query      # level 0 of every family: the training's own test of the clean query session (bevpr.evaluate
-                        # of the same checkpoint reproduces it query for query: default seed 0, 539/686, 0 differ)
-  units: {rotation: "sigma, deg", translation: "sigma, m", time_offset: "sigma, ms"}
-  sessions:
-    rot1deg: {family: rotation, level: 1, faults: {rot_sigma_deg: 1.0}}
-    rot2deg: {family: rotation, level: 2, faults: {rot_sigma_deg: 2.0}}
-    rot4deg: {family: rotation, level: 4, faults: {rot_sigma_deg: 4.0}}
-    trans10cm: {family: translation, level: 0.1, faults: {trans_sigma_m: 0.1}}
-    trans25cm: {family: translation, level: 0.25, faults: {trans_sigma_m: 0.25}}
-    trans50cm: {family: translation, level: 0.5, faults: {trans_sigma_m: 0.5}}
-    sync20ms: {family: time_offset, level: 20, faults: {time_jitter_s: 0.02}}
-    sync50ms: {family: time_offset, level: 50, faults: {time_jitter_s: 0.05}}
-    sync100ms: {family: time_offset, level: 100, faults: {time_jitter_s: 0.1}}
-table: [test:query, "fault_d*:rot1deg", "fault_d*:rot2deg", "fault_d*:rot4deg", "fault_d*:trans10cm",
-        "fault_d*:trans25cm", "fault_d*:trans50cm", "fault_d*:sync20ms", "fault_d*:sync50ms", "fault_d*:sync100ms"]
+  minutes: 3.7          # measured: robustness_deploy's evaluations alone, 3.3-4.2 min (db + 9 x 686 queries)
 comparisons:        # R@1 of the two encoders at each fault level (the clean level: tab:vpr_result's RGB claim)
   - {a: deformable_rgb_12ep, b: vanilla_rgb_12ep, on: test:query,
      claim: {paper: "clean RGB, NCLT R@1 deformable 81.3 vs vanilla 74.5", expect: a}}
@@ -49,4 +31,3 @@ drops:              # the paper's claim proper: deformable loses less R@1 than v
   - {a: deformable_rgb_12ep, b: vanilla_rgb_12ep, clean: test:query, on: ["fault_d*:sync20ms", "fault_d*:sync50ms",
                                                                "fault_d*:sync100ms"],
      claim: {paper: "Sec. IV: deformable attention alleviates synchronization error (no number given)", expect: a}}
-plot: faults

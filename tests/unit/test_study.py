@@ -174,6 +174,50 @@ def test_bad_study_files_are_refused_with_the_key(tmp_path):
         load_study("no_such_study")
 
 
+def test_a_study_extends_another_and_replaces_its_arm_set(tmp_path):
+    """``extends``: mappings merge key by key (fault sessions inherited, one key changed), lists replace,
+    and the child's arms replace the parent's whole (the parent's arm must not be trained too)."""
+    (tmp_path / "base.yaml").write_text(
+        "title: base\nseeds: [0, 1]\ncommon: [debug=fast]\narms:\n  a: {train: [encoder=vanilla]}\n"
+        "fault_draws:\n  draws: [0, 1]\n  minutes: 2.0\n  sessions:\n"
+        "    rot2deg: {family: rotation, level: 2, faults: {rot_sigma_deg: 2.0}}\n"
+        "table: [test:query, 'fault_d*:rot2deg']\n"
+    )
+    (tmp_path / "child.yaml").write_text(
+        "extends: base\ntitle: child\narms:\n  b: {train: [encoder=deformable]}\nfault_draws: {minutes: 5.0}\n"
+        "comparisons:\n  - {a: b, b: b, a_on: 'fault_d*:rot2deg', b_on: test:query}\n"
+    )
+    child, base = load_study(tmp_path / "child.yaml", tmp_path), load_study(tmp_path / "base.yaml", tmp_path)
+    assert child.title == "child" and list(child.arms) == ["b"] and child.seeds == (0, 1)
+    assert child.common == base.common and child.table == base.table
+    assert {n: (e.overrides, e.levels) for n, e in child.evaluations.items()} == {
+        n: (e.overrides, e.levels) for n, e in base.evaluations.items()
+    }
+    assert child.evaluations["fault_d1"].minutes == 5.0 and base.evaluations["fault_d1"].minutes == 2.0
+    assert {it.arm for it in expand_runs(child, tmp_path / "runs")} == {"b"}
+
+
+def test_bad_extends_is_refused_with_the_file_and_key(tmp_path):
+    (tmp_path / "x.yaml").write_text("extends: nowhere\narms:\n  a: {train: [encoder=vanilla]}\n")
+    with pytest.raises(StudyError, match=r"x.yaml: extends: no study 'nowhere'"):
+        load_study(tmp_path / "x.yaml", tmp_path)
+    (tmp_path / "x.yaml").write_text("extends: y\narms:\n  a: {train: [encoder=vanilla]}\n")
+    (tmp_path / "y.yaml").write_text("extends: x\n")
+    with pytest.raises(StudyError, match=r"extends itself through x -> y -> x"):
+        load_study(tmp_path / "x.yaml", tmp_path)
+    (tmp_path / "x.yaml").write_text("extends: [y]\n")
+    with pytest.raises(StudyError, match=r"x.yaml: extends: expected the name of another study"):
+        load_study(tmp_path / "x.yaml", tmp_path)
+
+
+def test_robustness_deploy_12ep_has_the_fault_sessions_of_robustness_deploy():
+    """The 12-epoch study inherits its parent's fault rigs: the same evaluations, so the plots are comparable."""
+    deploy, long = load_study("robustness_deploy"), load_study("robustness_deploy_12ep")
+    assert set(long.arms) == {"vanilla_rgb_12ep", "deformable_rgb_12ep"}
+    assert {n: e.overrides for n, e in long.evaluations.items()} == {n: e.overrides for n, e in deploy.evaluations.items()}
+    assert long.table == deploy.table and long.raw["fault_draws"]["units"] == deploy.raw["fault_draws"]["units"]
+
+
 def test_committed_studies_compose_and_their_fault_sessions_resolve():
     """Every training of every study composes with Hydra; every evaluation's data overrides give a valid world."""
     from hydra import compose, initialize_config_dir

@@ -22,6 +22,7 @@ retraining (``bevpr.evaluate`` overrides: held-out sessions, fault draws, towns,
                                      # compares A's R@1 change clean -> faulty with B's (difference in differences)
     plot: bars | faults | radius | matrix
     radii: [1, 2, ...]               # plot radius: R@5 vs revisit radius (metres)
+    extends: OTHER_STUDY             # optional: start from conf/study/OTHER_STUDY.yaml (see :func:`_merge`)
 
 EVAL ``test`` is the training run's own test; other names are entries of ``evaluations`` (a trailing
 ``*`` pools several, e.g. ``fault_d*``: the fault draws). Run folders are named by the arm and a hash
@@ -264,6 +265,43 @@ def fault_evaluations(spec: dict, where: str) -> dict[str, Evaluation]:
     return out
 
 
+def _merge(parent: dict, child: dict) -> dict:
+    """The study ``child`` on top of ``parent``: mappings merge key by key, recursively (so a child can change
+    ``fault_draws.minutes`` and keep the parent's fault sessions); lists and scalars replace. ``arms`` is the
+    exception: a child that names arms replaces the parent's set whole, since inheriting the parent's arms
+    beside the child's would silently train them too."""
+    out = dict(parent)
+    for k, v in child.items():
+        if k != "arms" and isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _read_raw(path: Path, study_dir: Path, chain: tuple[str, ...]) -> dict:
+    """The YAML of a study file with its ``extends`` chain resolved (parents looked up in ``study_dir``)."""
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise StudyError(f"{path}: not valid YAML ({e})") from e
+    if not isinstance(raw, dict):
+        raise StudyError(f"{path}: expected a mapping of study keys, got {type(raw).__name__}")
+    parent = raw.pop("extends", None)
+    if parent is None:
+        return raw
+    where = _where(path, "extends")
+    if not isinstance(parent, str) or not parent:
+        raise StudyError(f"{where}: expected the name of another study, got {parent!r}")
+    if parent in (*chain, path.stem):
+        raise StudyError(f"{where}: {parent!r} extends itself through {' -> '.join((*chain, path.stem, parent))}")
+    ppath = study_dir / f"{parent}.yaml"
+    if not ppath.is_file():
+        known = sorted(q.stem for q in study_dir.glob("*.yaml"))
+        raise StudyError(f"{where}: no study {parent!r} in {study_dir} (known: {', '.join(known)})")
+    return _merge(_read_raw(ppath, study_dir, (*chain, path.stem)), raw)
+
+
 def load_study(name_or_path: str | Path, study_dir: Path = STUDY_DIR) -> Study:
     """Read and check a study file (``NAME`` -> ``conf/study/NAME.yaml``, or a path)."""
     p = Path(name_or_path)
@@ -271,10 +309,7 @@ def load_study(name_or_path: str | Path, study_dir: Path = STUDY_DIR) -> Study:
     if not path.is_file():
         known = sorted(q.stem for q in Path(study_dir).glob("*.yaml"))
         raise StudyError(f"{path}: no such study (known: {', '.join(known)})")
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise StudyError(f"{path}: not valid YAML ({e})") from e
+    raw = _read_raw(path, Path(study_dir), ())
     if not isinstance(raw.get("arms"), dict) or not raw["arms"]:
         raise StudyError(f"{_where(path, 'arms')}: a study needs at least one arm")
     arms = {}
