@@ -6,7 +6,8 @@ Each ``SESSION:REGION`` is embedded once with the checkpoint's model (batches of
 and saved to ``<cache>/<checkpoint sha1>/<session>-<region>.pt`` (temp file + rename, so an interrupted
 run leaves no half-written entry and a rerun continues with the missing ones):
 
-- ``descriptor`` (N, D) float32, ``bev`` (N, C, X, Y) float16 (the visual Cartesian BEV, all channels);
+- ``descriptor`` (N, D) float32, ``bev`` (N, C, X, Y) float16 (the localizer's pose BEV, all channels: the
+  visual Cartesian BEV, or with ``pose.bev_source=lidar`` the scan's raster);
 - ``frames`` (N,) frame indices of the session, ``xy`` (N, 2) metres, ``yaw`` (N,) radians,
   ``timestamps_us`` (N,) (ground truth and time stamps of the rendered frames);
 - ``cpu_s_per_frame``: process CPU seconds of the forward passes per frame (``--threads`` torch threads);
@@ -78,8 +79,11 @@ def embed(loc: Localizer, root: Path, session: str, region: str, batch_size: int
     }
 
 
-def cache_for(cache: Path, pose_grid: int | None) -> Path:
-    """The cache folder of embeddings whose BEVs are on ``pose.bev_grid_size`` cells (None: the model's grid)."""
+def cache_for(cache: Path, pose_grid: int | None, bev_source: str = "image") -> Path:
+    """The cache folder of embeddings whose BEVs are on ``pose.bev_grid_size`` cells (None: the model's grid),
+    from ``pose.bev_source`` (``image``: the visual BEV; ``lidar``: the scan's raster)."""
+    if bev_source == "lidar":
+        return Path(cache) / f"lidar_grid{pose_grid or 'model'}"
     return Path(cache) if pose_grid is None else Path(cache) / f"pose_grid{pose_grid}"
 
 

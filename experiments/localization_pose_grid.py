@@ -48,7 +48,7 @@ def side(path: Path, cache: Path) -> dict:
     pose = PoseConfig(**kw)
     loc = Localizer.from_checkpoint(r["checkpoint"], pose=pose)
     sha = checkpoint_sha1(loc.checkpoint_path)
-    c = cache_for(cache, pose.bev_grid_size)
+    c = cache_for(cache, pose.bev_grid_size, pose.bev_source)
     m = make_map(loc, load_or_embed(loc, sha, "db", "test", c), r["map"]["bev_dims"])
     q = load_or_embed(loc, sha, "query", "test", c)
     res = localize(loc, m, q, r["top_k"], dataclasses.replace(pose, fuse_radius_m=0.0), True)

@@ -155,11 +155,12 @@ def score(s: dict) -> tuple:
     return (s["within_2m_5deg"]["k"], -(c["median_position_error_m"] / 0.3 + c["median_heading_error_deg"] / 1.0))
 
 
-def tune_pose(loc, m, q, top_k, grid=None):
-    """Grid search on val -> (PoseConfig with the chosen fusion, the grid's rows); ``grid``: pose.bev_grid_size."""
+def tune_pose(loc, m, q, top_k, grid=None, source="image"):
+    """Grid search on val -> (PoseConfig with the chosen fusion, the grid's rows); ``grid``: pose.bev_grid_size,
+    ``source``: pose.bev_source."""
     rows, best = [], None
     for values in itertools.product(*POSE_GRID.values()):
-        kw = dict(zip(POSE_GRID, values), bev_grid_size=grid)
+        kw = dict(zip(POSE_GRID, values), bev_grid_size=grid, bev_source=source)
         res = localize(loc, m, q, top_k, PoseConfig(**kw), True)
         for r, b in FUSE_GRID:
             s = summarize(post_process(res, q, m, fuse=(r, b)), q, m)
@@ -229,6 +230,7 @@ def main(argv=None) -> None:
     ap.add_argument("--top-k", type=int, default=5)
     ap.add_argument("--bev-dims", type=int, default=8)
     ap.add_argument("--pose-grid", type=int, default=None, help="pose.bev_grid_size (default: the encoder's grid)")
+    ap.add_argument("--bev-source", default="image", choices=("image", "lidar"), help="pose.bev_source")
     ap.add_argument("--cache", default=str(DEFAULT_CACHE))
     ap.add_argument("--out", default="experiments/localization_results.json")
     ap.add_argument("--render-only", action="store_true", help="rewrite the .md from an existing --out json")
@@ -240,10 +242,10 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     torch.set_grad_enabled(False)
     t0 = time.time()
-    loc = Localizer.from_checkpoint(a.checkpoint, pose=PoseConfig(bev_grid_size=a.pose_grid))
+    loc = Localizer.from_checkpoint(a.checkpoint, pose=PoseConfig(bev_grid_size=a.pose_grid, bev_source=a.bev_source))
     sha = checkpoint_sha1(loc.checkpoint_path)
     ck = torch.load(loc.checkpoint_path, map_location="cpu", weights_only=False)
-    cache = cache_for(Path(a.cache), a.pose_grid)
+    cache = cache_for(Path(a.cache), a.pose_grid, a.bev_source)
     entry = lambda s, r: load_or_embed(loc, sha, s, r, cache)  # noqa: E731
     maps = {r: make_map(loc, entry("db", r), a.bev_dims) for r in ("val", "test")}
     qv, qt = entry("query", "val"), entry("query", "test")
@@ -261,6 +263,7 @@ def main(argv=None) -> None:
             "frames": {r: len(m) for r, m in maps.items()},
             "bev_dims": maps["test"].bev_projection.dims,
             "bev_grid": int(maps["test"].bev.shape[-1]),
+            "bev_source": a.bev_source,
             "bev_explained_variance": maps["test"].bev_projection.explained,
             "bev_kb_per_place": maps["test"].bev[0].nbytes / 1024,
         },
@@ -270,7 +273,7 @@ def main(argv=None) -> None:
         "variants": {},
     }
     # 1. settings on val
-    pose, grid_rows = tune_pose(loc, maps["val"], qv, a.top_k, a.pose_grid)
+    pose, grid_rows = tune_pose(loc, maps["val"], qv, a.top_k, a.pose_grid, a.bev_source)
     fuse = (pose.fuse_radius_m, pose.fuse_beta)
     no_fuse = dataclasses.replace(pose, fuse_radius_m=0.0)
     val_rerank = localize(loc, maps["val"], qv, a.top_k, no_fuse, True)

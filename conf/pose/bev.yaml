@@ -17,3 +17,4 @@ fuse_beta: ${pose_default:fuse_beta}            # weight exp(fuse_beta * (peak -
 translation_gain: ${pose_default:translation_gain}  # factors on the estimated shift (forward, left); fitted on val with calibrate_gain
 calibrate_gain: false     # with confidence.calibrate_region: fit translation_gain there first
 bev_grid_size: ${pose_default:bev_grid_size}    # cells per side of the pose BEV (null: the encoder's; vanilla can render a finer grid with its weights, e.g. 64: 1 m cells)
+bev_source: ${pose_default:bev_source}          # image: the encoder's visual BEV; lidar: a training-free raster of the scan (LiDAR models; any bev_grid_size)

@@ -562,3 +562,48 @@ def test_finer_pose_grid_needs_a_grid_free_encoder(world, tmp_path):
     ds = lz.dataset(world, "query", "test")
     with pytest.raises(ConfigError, match=r"pose\.bev_grid_size=16: the DeformableBEVEncoder encoder's weights"):
         lz.embed(torch.utils.data.default_collate([ds[0]]))
+
+
+def test_lidar_pose_bev_recovers_a_moved_scan_end_to_end(world, tmp_path):
+    """pose.bev_source=lidar (a raster of the scan as the pose BEV, any grid): move the body frame against
+    the scan, p -> R(-d)(p - t) for a body moved by t and turned by d; the pose against the unmoved map
+    frame recovers the moved body's map pose, p_i + R(yaw_i) t and yaw_i + d (images untouched)."""
+    from bevpr.errors import ConfigError
+    from bevpr.inference.pose import PoseConfig
+
+    over = [*EQUIVARIANT_VANILLA, "fusion=lidar", "lidar.hidden_channels=8", "lidar.point_channels=[8,8]"]
+    ck = save_checkpoint(train_cfg(world.parent, *over), tmp_path / "f.ckpt")
+    pose = PoseConfig(bev_source="lidar", bev_grid_size=64, fuse_radius_m=0.0, iterations=2)
+    lz = Localizer.from_checkpoint(ck, pose=pose)
+    m = lz.build_map(world, "db", region="test", batch_size=8)
+    assert m.bev.shape[-2:] == (64, 64) and m.meta["pose_bev_source"] == "lidar"
+    ds = lz.dataset(world, "db", "test")
+    t, d = np.array([0.7, -0.45]), math.radians(3.0)
+    pos_err, yaw_err = [], []
+    for i in range(len(m)):
+        s = ds[i]
+        p = s["points"].numpy().copy()
+        rel = p[:, :2] - t
+        p[:, 0] = math.cos(d) * rel[:, 0] + math.sin(d) * rel[:, 1]
+        p[:, 1] = -math.sin(d) * rel[:, 0] + math.cos(d) * rel[:, 1]
+        s["points"] = torch.from_numpy(p)
+        r = lz.localize(s, top_k=len(m))[0]
+        j = int(np.flatnonzero(r.db_indices == i)[0])  # the unmoved frame among the candidates
+        y = float(m.yaws[i])
+        expect = m.positions[i] + np.array(
+            [math.cos(y) * t[0] - math.sin(y) * t[1], math.sin(y) * t[0] + math.cos(y) * t[1]]
+        )
+        pos_err.append(np.hypot(r.candidates["x"][j] - expect[0], r.candidates["y"][j] - expect[1]))
+        yaw_err.append(abs(math.degrees(wrap_to_pi(r.candidates["yaw"][j] - (y + d)))))
+    # the tiny world's 8-beam scans are sparse (errors up to 0.24 m, 1.8 deg seen); a sign or axis error
+    # would be off by 1.6 m (2 |t|) or 6 deg (2 d)
+    assert np.median(pos_err) < 0.25 and max(pos_err) < 0.4, pos_err
+    assert max(yaw_err) < 2.5, yaw_err
+    # a map of LiDAR pose BEVs is refused by a localizer of image pose BEVs, naming the setting
+    path = lz.save_map(tmp_path / "lidar_map")
+    with pytest.raises(MapMismatchError, match=r"pose.bev_source=lidar.*pose.bev_source=image"):
+        Localizer.from_checkpoint(ck, pose=PoseConfig(bev_grid_size=64)).load_map(path)
+    # a model without LiDAR input has no scan to raster
+    rgb = save_checkpoint(train_cfg(world.parent, *EQUIVARIANT_VANILLA), tmp_path / "rgb.ckpt")
+    with pytest.raises(ConfigError, match=r"pose.bev_source=lidar: this model takes no LiDAR input"):
+        Localizer.from_checkpoint(rgb, pose=PoseConfig(bev_source="lidar")).build_map(world, "db", region="test")

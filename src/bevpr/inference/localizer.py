@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bevpr.data import keys
 from bevpr.data.format import PlaceDatasetError, read_dataset
 from bevpr.errors import ConfigError
 from bevpr.geometry.transforms import wrap_angle
@@ -37,6 +38,7 @@ from bevpr.inference.checkpoint import LoadedModel, descriptor_dim, load_place_m
 from bevpr.inference.errors import LocalizeError, MapMismatchError
 from bevpr.inference.forward import embed_outputs
 from bevpr.inference.index import IndexSpec
+from bevpr.inference.lidar_bev import lidar_bev
 from bevpr.inference.map import LocalizationMap
 from bevpr.inference.pose import PoseConfig, compose_map_pose, estimate_relative_pose, fuse_candidates
 from bevpr.inference.result import LocalizationResult
@@ -158,9 +160,14 @@ class Localizer:
             return None
         return self.pose.bev_grid_size or getattr(getattr(self.model, "encoder", None), "grid_size", None)
 
+    @property
+    def pose_bev_source(self) -> str | None:
+        """``pose.bev_source`` (``image`` or ``lidar``), None without pose estimation."""
+        return None if self.pose is None else self.pose.bev_source
+
     def pose_bev_encoder(self) -> torch.nn.Module | None:
         """The encoder at ``pose.bev_grid_size`` sharing the model's weights, or None (the model's own BEV)."""
-        g = None if self.pose is None else self.pose.bev_grid_size
+        g = None if self.pose is None or self.pose.bev_source == "lidar" else self.pose.bev_grid_size
         enc = getattr(self.model, "encoder", None)
         if g is None or g == getattr(enc, "grid_size", None):
             return None
@@ -190,12 +197,23 @@ class Localizer:
         want_bev = self.pose is not None if want_bev is None else want_bev
         batch = self.as_batch(batch)
         check_batch(batch, self.is_bev, self.needs_lidar)
-        bev_encoder = self.pose_bev_encoder() if want_bev else None
-        out = embed_outputs(self.model, self._to_device(batch), want_bev=want_bev, bev_encoder=bev_encoder)
+        from_scan = want_bev and self.pose_bev_source == "lidar"
+        if from_scan and not self.needs_lidar:
+            raise ConfigError(
+                "pose.bev_source=lidar: this model takes no LiDAR input, so its batches carry no scan; "
+                "use pose.bev_source=image, or a model trained with fusion=lidar / fusion=late"
+            )
+        bev_encoder = self.pose_bev_encoder() if want_bev and not from_scan else None
+        batch = self._to_device(batch)
+        out = embed_outputs(self.model, batch, want_bev=want_bev and not from_scan, bev_encoder=bev_encoder)
         res = {"descriptor": out["descriptor"].float()}
         for k in ("polar_bev", "bev"):
             if k in out:
                 res[k] = out[k]
+        if from_scan:
+            res["bev"] = lidar_bev(
+                batch[keys.POINTS], batch.get(keys.POINTS_VALID), self.bev_range, self.pose_grid_size
+            )
         return res
 
     # ------------------------------------------------------------------ map
@@ -252,6 +270,13 @@ class Localizer:
         if m.descriptors.shape[1] != mine["descriptor_dim"]:
             diffs.append(f"descriptor array width: map {m.descriptors.shape[1]} vs model {mine['descriptor_dim']}")
         grid = self.pose_grid_size
+        built = m.meta.get("pose_bev_source", "image")  # maps from before the setting are of the image BEV
+        if not diffs and m.bev is not None and self.pose is not None and built != self.pose_bev_source:
+            raise MapMismatchError(
+                f"{source} keeps pose BEVs of pose.bev_source={built} but this localizer estimates poses with "
+                f"pose.bev_source={self.pose_bev_source}; rebuild the map with this setting (map.rebuild=true) "
+                f"or set pose.bev_source={built}"
+            )
         if not diffs and m.bev is not None and grid is not None and m.bev.shape[-1] != grid:
             raise MapMismatchError(
                 f"{source} keeps {m.bev.shape[-2]} x {m.bev.shape[-1]}-cell BEVs but this localizer estimates "

@@ -113,7 +113,12 @@ def build_map(
             side["polar"] = np.concatenate(st["polars"])
         return side
 
-    meta = {"checkpoint": loc.checkpoint_path, "bev_range_m": loc.bev_range, "pose_bev_grid": loc.pose_grid_size}
+    meta = {
+        "checkpoint": loc.checkpoint_path,
+        "bev_range_m": loc.bev_range,
+        "pose_bev_grid": loc.pose_grid_size,
+        "pose_bev_source": loc.pose_bev_source,
+    }
     packing = packing_for_model(loc.model)
     if path is not None:
         header = {"session": session, "region": region, "dataset_root": str(Path(dataset_root).resolve())}

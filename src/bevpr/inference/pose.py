@@ -34,6 +34,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from bevpr.errors import ConfigError
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.geometry.transforms import wrap_angle
 from bevpr.models.yaw import phase_correlation
@@ -64,7 +65,11 @@ class PoseConfig:
             trained weights (:meth:`~bevpr.models.encoders.vanilla_bev.VanillaBEVEncoder.at_grid`;
             encoders whose weights depend on the grid cannot) and stored in the map; it costs one more
             encoder pass per query (the backbone pass is shared) and ``(bev_grid_size / X)^2`` the map's
-            BEV storage and the correlation time.
+            BEV storage and the correlation time. With ``bev_source=lidar`` it is the raster's grid
+            (any size: no encoder pass).
+        bev_source: what the Cartesian pose BEVs are: ``image``, the encoder's visual BEV, or ``lidar``,
+            a training-free raster of the scan on the same square (:func:`bevpr.inference.lidar_bev.lidar_bev`;
+            models with LiDAR input only). The coarse yaw comes from the model's polar BEV either way.
     """
 
     # the defaults of the Python API and of conf/pose/bev.yaml (which reads them from here); whiten,
@@ -80,6 +85,14 @@ class PoseConfig:
     translation_gain: tuple[float, float] = (1.0, 1.0)
     num_rings: int = 16
     bev_grid_size: int | None = None
+    bev_source: str = "image"
+
+    def __post_init__(self):
+        if self.bev_source not in BEV_SOURCES:
+            raise ConfigError(f"pose.bev_source: expected one of {list(BEV_SOURCES)}, got {self.bev_source!r}")
+
+
+BEV_SOURCES = ("image", "lidar")
 
 
 @dataclass
