@@ -61,6 +61,7 @@ def side(path: Path, cache: Path) -> dict:
         "json": str(path),
         "grid": int(m.bev.shape[-1]),
         "bev_dims": int(r["map"]["bev_dims"]),
+        "source": r["map"].get("bev_source", "image"),
         "checkpoint": r["checkpoint"],
         "sha": sha,
         "pe": pe,
@@ -116,7 +117,8 @@ def compare(A: dict, B: dict) -> dict:
 
 
 def _side_text(x: dict, own_checkpoint: bool) -> str:
-    text = f"pose BEV {x['grid']} x {x['grid']} cells, {x['bev_dims']} PCA channels a map place ({x['kb']:.0f} KB)"
+    what = "LiDAR-raster pose BEV (`pose.bev_source=lidar`)" if x.get("source") == "lidar" else "pose BEV"
+    text = f"{what} {x['grid']} x {x['grid']} cells, {x['bev_dims']} PCA channels a map place ({x['kb']:.0f} KB)"
     return text + (f", checkpoint `{x['checkpoint']}` (sha1 {x['sha']})" if own_checkpoint else "")
 
 
@@ -185,7 +187,7 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     torch.set_grad_enabled(False)
     A, B = side(a.a, Path(a.cache)), side(a.b, Path(a.cache))
-    keep = ("json", "grid", "bev_dims", "checkpoint", "sha", "timings", "kb")
+    keep = ("json", "grid", "bev_dims", "source", "checkpoint", "sha", "timings", "kb")
     out = {
         "command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
         "commit": subprocess.run(
