@@ -81,3 +81,47 @@ def test_recall_callback_logs_per_session_and_entry_point_writes_files(root, tmp
     assert len(table.sessions["night"]["query_id"]) == int(
         res["test/night/queries_evaluated"] + res["test/night/queries_excluded"]
     )
+
+
+@pytest.mark.parametrize("batch_size", [4, 7])
+def test_recall_callback_yaw_error_equals_a_reference_on_all_polar_bevs(root, batch_size):
+    """The callback keeps polar BEVs in one preallocated buffer (not per-batch chunks, which fragmented the
+    heap): its yaw errors equal evaluate_split's on the whole stack of the module's polar BEVs, for batch
+    sizes that do and do not divide the split; over max_polar_mb the yaw error is skipped, not half-done."""
+    import lightning as L
+    import numpy as np
+    import torch
+
+    from bevpr.evaluation.callbacks import RecallCallback
+    from bevpr.evaluation.split_eval import evaluate_split
+
+    def polar_of(index):  # a fixed pseudo-random polar BEV per frame (4, 6, 24)
+        g = torch.Generator().manual_seed(int(index))
+        return torch.randn(4, 6, 24, generator=g)
+
+    class M(L.LightningModule):
+        def __init__(self):
+            super().__init__()
+            self.p = torch.nn.Parameter(torch.zeros(1))
+
+        def test_step(self, batch, batch_idx):
+            xy = batch["position"]
+            polar = torch.stack([polar_of(i) for i in batch["index"].tolist()])
+            return {"descriptor": torch.cat([xy, torch.zeros_like(xy)], 1), "index": batch["index"], "polar_bev": polar}
+
+    dm = _dm(root, test={"database": "db", "queries": ["query", "night"]}, batch_size=batch_size)
+    cb = RecallCallback(n_values=[1], radii=[2.0], grid_queries=0, max_polar_mb=64)
+    trainer = L.Trainer(accelerator="cpu", logger=False, callbacks=[cb], enable_progress_bar=False)
+    res = trainer.test(M(), datamodule=dm, verbose=False)[0]
+    split = dm.test_set.split
+    idx = np.arange(len(dm.test_set))
+    pos = np.stack([dm.test_set[int(i)]["position"].numpy() for i in idx])
+    ref = evaluate_split(
+        split, idx, np.concatenate([pos, np.zeros_like(pos)], 1), polar=torch.stack([polar_of(i) for i in idx]).half()
+    )
+    for name in ("query", "night"):
+        assert res[f"test/{name}/yaw_err_p50"] == pytest.approx(ref[name].result.metrics["yaw_err_p50"], abs=1e-4)
+    small = RecallCallback(n_values=[1], radii=[2.0], grid_queries=0, max_polar_mb=0.01)
+    trainer = L.Trainer(accelerator="cpu", logger=False, callbacks=[small], enable_progress_bar=False)
+    res = trainer.test(M(), datamodule=dm, verbose=False)[0]
+    assert "test/yaw_err_p50" not in res and res["test/R@1"] == 1.0

@@ -71,11 +71,16 @@ class RecallCallback(Callback):
         self.evaluations: dict[str, dict] = {}  # stage -> {session: SessionEval} (written by bevpr.reporting)
         self._reset()
 
-    def _reset(self) -> None:
-        self._desc, self._idx, self._polar = [], [], []
+    def _reset(self, expected_rows: int = 0) -> None:
+        self._desc, self._idx = [], []
         self._branches: dict[str, list[torch.Tensor]] = {}
-        self._polar_bytes = 0
         self._polar_dropped = False
+        # polar BEVs go into one buffer of the split's size, allocated at the first batch: kept as a list of
+        # per-batch chunks (plus their concatenation at the end) they fragmented the heap, and a fusion
+        # model's test grew to 20 GB resident and was killed (cpu_allocator=reuse, 2026-12-21)
+        self._expected_rows = int(expected_rows)
+        self._polar_buffer: torch.Tensor | None = None
+        self._polar_rows = 0
 
     # ----------------------------------------------------------------- collection
     def _collect(self, outputs) -> None:
@@ -87,21 +92,46 @@ class RecallCallback(Callback):
             self._branches.setdefault(name, []).append(d.detach())
         p = outputs.get("polar_bev")
         if p is not None and self.yaw_error and not self._polar_dropped:
-            nbytes = p.numel() * 2
-            if self._polar_bytes + nbytes > self.max_polar_bytes:
-                self._polar_dropped, self._polar = True, []
+            self._keep_polar(p.detach())
+
+    def _keep_polar(self, p: torch.Tensor) -> None:
+        """Copy a batch of polar BEVs (b, C, R, S) into the float16 CPU buffer (or drop them all when the
+        split's polar BEVs would exceed ``max_polar_mb``: decided at the first batch when the split size is
+        known, so nothing is collected in vain)."""
+        per_row = p[0].numel() * 2
+        rows = max(self._expected_rows, self._polar_rows + len(p))
+        if self._polar_buffer is None and rows * per_row > self.max_polar_bytes:
+            self._polar_dropped = True
+            log.warning(
+                "recall: polar BEVs (%d x %s, %.0f MB) exceed max_polar_mb=%s; yaw error not evaluated",
+                rows, tuple(p.shape[1:]), rows * per_row / 2**20, self.max_polar_bytes / 2**20,
+            )  # fmt: skip
+            return
+        if self._polar_buffer is None:
+            self._polar_buffer = torch.empty((rows, *p.shape[1:]), dtype=torch.float16)
+        elif self._polar_rows + len(p) > len(self._polar_buffer):  # more rows than the split announced
+            if (self._polar_rows + len(p)) * per_row > self.max_polar_bytes:
+                self._polar_dropped, self._polar_buffer = True, None
                 log.warning(
                     "recall: polar BEVs exceed max_polar_mb=%s; yaw error not evaluated", self.max_polar_bytes / 2**20
                 )
-            else:
-                self._polar.append(p.detach().to("cpu", torch.float16))
-                self._polar_bytes += nbytes
+                return
+            grown = torch.empty((2 * len(self._polar_buffer) + len(p), *p.shape[1:]), dtype=torch.float16)
+            grown[: self._polar_rows] = self._polar_buffer[: self._polar_rows]
+            self._polar_buffer = grown
+        self._polar_buffer[self._polar_rows : self._polar_rows + len(p)] = p
+        self._polar_rows += len(p)
+
+    @staticmethod
+    def _rows_per_rank(trainer, dataset) -> int:
+        n = len(dataset) if dataset is not None else 0
+        return -(-n // max(int(getattr(trainer, "world_size", 1) or 1), 1))  # DistributedSampler pads to this
 
     def on_validation_epoch_start(self, trainer, pl_module) -> None:
-        self._reset()
+        self._reset(self._rows_per_rank(trainer, getattr(trainer.datamodule, "val_set", None)))
 
     def on_test_epoch_start(self, trainer, pl_module) -> None:
-        self._reset()
+        self._reset(self._rows_per_rank(trainer, getattr(trainer.datamodule, "test_set", None)))
 
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
         if not trainer.sanity_checking:
@@ -123,7 +153,7 @@ class RecallCallback(Callback):
     def _gathered(self, pl_module) -> tuple[np.ndarray, np.ndarray, torch.Tensor | None, dict[str, np.ndarray]]:
         desc = torch.cat(self._desc)
         idx = torch.cat(self._idx)
-        polar = torch.cat(self._polar) if self._polar else None
+        polar = self._polar_buffer[: self._polar_rows] if self._polar_buffer is not None else None
         branches = {k: torch.cat(v) for k, v in self._branches.items()}
         trainer = pl_module.trainer
         if trainer.world_size > 1:
@@ -135,7 +165,8 @@ class RecallCallback(Callback):
         desc = desc.float().cpu().numpy()
         idx = idx.cpu().numpy()
         uniq, first = np.unique(idx, return_index=True)  # DistributedSampler pads with repeats
-        polar = polar[torch.from_numpy(first)] if polar is not None else None
+        if polar is not None and not np.array_equal(first, np.arange(len(polar))):  # no copy when nothing repeats
+            polar = polar[torch.from_numpy(first)]
         branches = {k: v.float().cpu().numpy()[first] for k, v in branches.items()}
         return uniq, desc[first], polar, branches
 

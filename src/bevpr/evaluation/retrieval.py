@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from bevpr.evaluation.index import FlatL2Index
 from bevpr.evaluation.recall import one_percent_n
-from bevpr.evaluation.yaw_error import estimate_pair_yaws, yaw_error_summary, yaw_errors_deg
+from bevpr.evaluation.yaw_error import PolarRows, estimate_pair_yaws, yaw_error_summary, yaw_errors_deg
 
 
 def radius_key(r: float) -> str:
@@ -118,6 +118,11 @@ def _as_torch(x) -> torch.Tensor:
     return x if isinstance(x, torch.Tensor) else torch.from_numpy(np.asarray(x))
 
 
+def _lazy_rows(x) -> PolarRows:
+    """Polar BEVs as :class:`PolarRows` (indexing them gathers nothing until a batch is sliced)."""
+    return x if isinstance(x, PolarRows) else PolarRows(_as_torch(x), np.arange(len(x)))
+
+
 def evaluate_retrieval(
     db_desc: np.ndarray,
     q_desc: np.ndarray,
@@ -130,8 +135,8 @@ def evaluate_retrieval(
     top_k: int = 10,
     db_yaw: np.ndarray | None = None,
     q_yaw: np.ndarray | None = None,
-    db_polar: np.ndarray | torch.Tensor | None = None,
-    q_polar: np.ndarray | torch.Tensor | None = None,
+    db_polar: np.ndarray | torch.Tensor | PolarRows | None = None,
+    q_polar: np.ndarray | torch.Tensor | PolarRows | None = None,
     db_branches: Mapping[str, np.ndarray] | None = None,
     q_branches: Mapping[str, np.ndarray] | None = None,
     ranking: tuple[np.ndarray, np.ndarray] | None = None,
@@ -227,7 +232,7 @@ def evaluate_retrieval(
     yaw_err = np.full(len(q_xy), np.nan)
     if q_polar is not None and db_polar is not None and q_yaw is not None and db_yaw is not None:
         top1 = torch.from_numpy(nn[:, 0])
-        est = estimate_pair_yaws(_as_torch(q_polar), _as_torch(db_polar)[top1])
+        est = estimate_pair_yaws(_lazy_rows(q_polar), _lazy_rows(db_polar)[top1])
         yaw_err = yaw_errors_deg(est, np.asarray(q_yaw), np.asarray(db_yaw)[nn[:, 0]])
         metrics.update(yaw_error_summary(yaw_err[correct[:, 0]], yaw_err[has_pos]))
     k = min(max(int(top_k), 5), depth)  # the R@5-at-radius recalls are recomputed from the table

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from bevpr.evaluation.retrieval import SessionEval, evaluate_retrieval
+from bevpr.evaluation.yaw_error import PolarRows
 
 log = logging.getLogger(__name__)
 
@@ -84,8 +85,8 @@ def evaluate_split(
                 top_k=top_k,
                 db_yaw=split.yaw[db],
                 q_yaw=split.yaw[qs],
-                db_polar=None if polar_t is None else polar_t[torch.from_numpy(dbk)],
-                q_polar=None if polar_t is None else polar_t[torch.from_numpy(qk)],
+                db_polar=None if polar_t is None else PolarRows(polar_t, dbk),  # gathered batch by batch
+                q_polar=None if polar_t is None else PolarRows(polar_t, qk),
                 db_branches={k: v[dbk] for k, v in (branches or {}).items()},
                 q_branches={k: v[qk] for k, v in (branches or {}).items()},
             )

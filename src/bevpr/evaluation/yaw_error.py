@@ -8,6 +8,25 @@ import numpy as np
 import torch
 
 
+class PolarRows:
+    """Rows ``rows`` of a polar BEV tensor (N, C, R, S), gathered only when sliced: the yaw error reads a
+    session's query and top-1 BEVs batch by batch instead of copying them (a fusion test split's polar
+    BEVs are gigabytes). ``len``, slicing and integer-array indexing (which composes the rows) work as on
+    the gathered tensor."""
+
+    def __init__(self, base: torch.Tensor, rows: np.ndarray | torch.Tensor):
+        self.base = base
+        self.rows = torch.as_tensor(np.asarray(rows), dtype=torch.long)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, key):
+        if isinstance(key, slice):
+            return self.base[self.rows[key]]
+        return PolarRows(self.base, self.rows[torch.as_tensor(np.asarray(key), dtype=torch.long)])
+
+
 def wrap_deg(a: np.ndarray) -> np.ndarray:
     """Absolute angular difference wrapped into [0, 180] degrees."""
     a = np.abs(np.mod(np.asarray(a, dtype=np.float64) + 180.0, 360.0) - 180.0)
