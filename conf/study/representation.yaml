@@ -15,11 +15,11 @@ arms:
   bev_gem_fusion: {train: [+experiment=table1_bev_fusion_gem], minutes: 16}
   deformable_fusion: {train: [+experiment=table2_deformable_fusion], minutes: 16, cost: "issue 11 (old code and world: fusion 16-19 min)"}  # BEV-DFT fusion
 table: [test:query]
-comparisons:
-  - {a: bev_gem_rgb, b: pano_gem_rgb}
-  - {a: deformable_rgb, b: bev_gem_rgb}
-  - {a: deformable_rgb, b: pano_gem_rgb}
-  - {a: bev_gem_fusion, b: pano_gem_fusion}
-  - {a: deformable_fusion, b: bev_gem_fusion}
-  - {a: deformable_fusion, b: pano_gem_fusion}
+comparisons:        # claim: what the paper's tab:representation reports (NCLT R@1) and which side it finds better
+  - {a: bev_gem_rgb, b: pano_gem_rgb, claim: {paper: "RGB, NCLT R@1 BEV-GeM 63.6 vs panorama-GeM 58.7", expect: a}}
+  - {a: deformable_rgb, b: bev_gem_rgb, claim: {paper: "RGB, NCLT R@1 BEV-DFT 81.3 vs BEV-GeM 63.6", expect: a}}
+  - {a: deformable_rgb, b: pano_gem_rgb, claim: {paper: "RGB, NCLT R@1 BEV-DFT 81.3 vs panorama-GeM 58.7", expect: a}}
+  - {a: bev_gem_fusion, b: pano_gem_fusion, claim: {paper: "fusion, NCLT R@1 BEV-GeM 81.5 vs panorama-GeM 77.8", expect: a}}
+  - {a: deformable_fusion, b: bev_gem_fusion, claim: {paper: "fusion, NCLT R@1 BEV-DFT 91.6 vs BEV-GeM 81.5", expect: a}}
+  - {a: deformable_fusion, b: pano_gem_fusion, claim: {paper: "fusion, NCLT R@1 BEV-DFT 91.6 vs panorama-GeM 77.8", expect: a}}
 plot: bars
