@@ -60,6 +60,26 @@ def configure_cpu_allocator(mode: str | None) -> str:
     )
 
 
+# glibc's static defaults (malloc.h: DEFAULT_MMAP_THRESHOLD_MIN, DEFAULT_TRIM_THRESHOLD)
+_GLIBC_DEFAULT_BYTES = 128 * 1024
+
+
+def release_for_inference() -> str:
+    """After training with ``reuse``: give the heap's free memory back (``malloc_trim``) and serve large blocks
+    with ``mmap`` again for what follows (the test). The test after a fusion training grew the process from 5
+    to 17.6 GB resident, while a fresh ``bevpr.evaluate`` of the same checkpoint peaks at 7.3 GB (likely the
+    training left the heap fragmented). Inference allocates a few large blocks per batch, so the page faults
+    ``reuse`` avoids cost little there. Returns what was done, for the log; a no-op off glibc."""
+    libc_name, _ = platform.libc_ver()
+    if libc_name != "glibc":
+        return "cpu_allocator: not glibc; nothing to release"
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    libc.mallopt(_M_MMAP_THRESHOLD, _GLIBC_DEFAULT_BYTES)
+    libc.mallopt(_M_TRIM_THRESHOLD, _GLIBC_DEFAULT_BYTES)
+    libc.malloc_trim(0)
+    return "cpu_allocator: heap trimmed and glibc's mmap / trim thresholds (128 KiB) set for the test"
+
+
 def apply_from_config(cfg) -> str:
     """``configure_cpu_allocator(cfg.cpu_allocator)`` and log the outcome (training, evaluation)."""
     msg = configure_cpu_allocator(cfg.get("cpu_allocator") if cfg is not None else None)

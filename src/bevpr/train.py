@@ -93,6 +93,10 @@ def run_training(cfg: DictConfig) -> dict:
         for cb in callbacks:
             if isinstance(cb, L.pytorch.callbacks.ModelCheckpoint) and cb.monitor and cb.best_model_path:
                 best = cb.best_model_path
+        if cfg.get("cpu_allocator") == "reuse":
+            from bevpr.allocator import release_for_inference
+
+            log.info(release_for_inference())
         res = trainer.test(module, datamodule=datamodule, ckpt_path=best or None, weights_only=False)
         from bevpr.reporting.run_files import write_recall_results
 

@@ -20,8 +20,9 @@ from bevpr.errors import ConfigError
 _PROBE = textwrap.dedent(
     """
     import json, resource, sys, torch
-    from bevpr.allocator import configure_cpu_allocator
-    msg = configure_cpu_allocator(sys.argv[1])
+    from bevpr.allocator import configure_cpu_allocator, release_for_inference
+    mode, _, then = sys.argv[1].partition("+")
+    msg = configure_cpu_allocator(mode)
     x = torch.randn(16, 128, 40, 120)
     def step():
         y = x * 2.0
@@ -29,6 +30,10 @@ _PROBE = textwrap.dedent(
         return float((y[..., :61] * z).sum(1).mean())
     def faults():
         return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    if then == "release":  # a training's worth of reuse first, then what train.py does before the test
+        for _ in range(3):
+            step()
+        msg = release_for_inference()
     per_round = []
     for _ in range(10):
         f0 = faults()
@@ -51,6 +56,16 @@ def test_reuse_removes_the_page_faults_of_reallocated_large_tensors():
     assert system["faults"] >= pages, system  # glibc's default: every large temporary is a fresh mmap
     assert reuse["faults"] < 0.25 * system["faults"], (reuse, system)  # reused from the heap
     assert "glibc keeps freed blocks" in reuse["msg"]
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt thresholds are glibc's")
+def test_release_for_inference_maps_large_blocks_again():
+    """After ``release_for_inference`` large temporaries are fresh mmaps again (they fault in as with glibc's
+    defaults), so inference after a training no longer grows the training's heap."""
+    released = _faults("reuse+release")
+    pages = 7 * (39321600 // 4096)
+    assert released["faults"] >= pages, released
+    assert "heap trimmed" in released["msg"]
 
 
 def test_unknown_value_names_the_key():
