@@ -318,3 +318,15 @@ def test_radius_table_pools_k_and_n_over_the_runs():
     md = radius_markdown(radius).splitlines()
     assert md[0] == "| arm | runs | 1 m | 2 m |"
     assert md[2] == "| a | 2 | 50.0 (4/8) | 90.0 (9/10) |"
+
+
+def test_runs_table_marks_a_resumed_run_whose_wall_time_is_its_last_part():
+    from bevpr.study.report import runs_markdown
+
+    rows = [
+        {"label": "a seed 0", "kind": "train", "status": "done", "wall_s": 540.0, "resumed": False, "commit": "x"},
+        {"label": "a seed 1", "kind": "train", "status": "done", "wall_s": 60.0, "resumed": True, "commit": "y"},
+    ]
+    text = runs_markdown(rows)
+    assert "| a seed 0 | train | done | 9.0 min |" in text
+    assert "| a seed 1 | train | done | 1.0 min (resumed: its last part only) |" in text

@@ -189,6 +189,8 @@ def runs_markdown(runs: list[dict]) -> str:
     lines = ["| run | kind | status | wall time | precision | commit |", "|---|---|---|---|---|---|"]
     for r in runs:
         wall = f"{r['wall_s'] / 60:.1f} min" if r.get("wall_s") else "-"
+        if r.get("resumed") and r.get("wall_s"):
+            wall += " (resumed: its last part only)"
         lines.append(
             f"| {r['label']} | {r['kind']} | {r['status']} | {wall} | {r.get('precision') or '-'} | "
             f"{r.get('commit') or '-'} |"
@@ -216,6 +218,7 @@ def write_report(study: Study, items: list[RunItem], out_dir: Path, command: str
                 "dir": str(it.run_dir),
                 "status": st,
                 "wall_s": rec.get("wall_s"),
+                "resumed": bool(rec.get("resumed")),
                 "commit": rec.get("commit"),
                 "precision": run_precision(it) if st == "done" else None,
             }
