@@ -66,10 +66,12 @@ _GLIBC_DEFAULT_BYTES = 128 * 1024
 
 def release_for_inference() -> str:
     """After training with ``reuse``: give the heap's free memory back (``malloc_trim``) and serve large blocks
-    with ``mmap`` again for what follows (the test). The test after a fusion training grew the process from 5
-    to 17.6 GB resident, while a fresh ``bevpr.evaluate`` of the same checkpoint peaks at 7.3 GB (likely the
-    training left the heap fragmented). Inference allocates a few large blocks per batch, so the page faults
-    ``reuse`` avoids cost little there. Returns what was done, for the log; a no-op off glibc."""
+    with ``mmap`` again for what follows (the test). Under ``reuse`` the test of a fusion training grew the
+    process from 5 to 17.6 GB resident (a resumed run that only tested reached 15.9 GB too), while with this
+    call the same run peaked at 8.7 GB; a fresh ``bevpr.evaluate`` of the checkpoint peaks at 7.3 GB. Which
+    allocations the heap failed to reuse was not traced. Inference allocates a few large blocks per batch,
+    so the page faults ``reuse`` avoids cost little there. Returns what was done, for the log; a no-op off
+    glibc."""
     libc_name, _ = platform.libc_ver()
     if libc_name != "glibc":
         return "cpu_allocator: not glibc; nothing to release"
