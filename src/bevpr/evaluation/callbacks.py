@@ -75,9 +75,9 @@ class RecallCallback(Callback):
         self._desc, self._idx = [], []
         self._branches: dict[str, list[torch.Tensor]] = {}
         self._polar_dropped = False
-        # polar BEVs go into one buffer of the split's size, allocated at the first batch: kept as a list of
-        # per-batch chunks (plus their concatenation at the end) they fragmented the heap, and a fusion
-        # model's test grew to 20 GB resident and was killed (cpu_allocator=reuse, 2026-12-21)
+        # polar BEVs go into one buffer of the split's size, allocated at the first batch: per-batch chunks
+        # plus their concatenation and de-duplicating copy held the stack up to three times (a fusion test
+        # split's polar BEVs are gigabytes)
         self._expected_rows = int(expected_rows)
         self._polar_buffer: torch.Tensor | None = None
         self._polar_rows = 0
