@@ -67,6 +67,11 @@ class Localizer:
         confidence: a fitted :class:`~bevpr.inference.confidence.ConfidenceModel`, or None.
     """
 
+    _NO_SCAN = (
+        "pose.bev_source=lidar: this model takes no LiDAR input, so its batches carry no scan; "
+        "use pose.bev_source=image, or a model trained with fusion=lidar / fusion=late"
+    )
+
     def __init__(
         self,
         model: torch.nn.Module,
@@ -89,6 +94,8 @@ class Localizer:
         self.map: LocalizationMap | None = None
         self._map_dataset = None
         self.pose = pose if self.is_bev else None
+        if self.pose is not None and self.pose.bev_source == "lidar" and not self.needs_lidar:
+            raise ConfigError(self._NO_SCAN)
         self.rerank = bool(rerank)
         self.confidence = confidence
         self._bev_reader: RowReader | None = None  # reads the candidates' BEVs without mapping the file
@@ -198,11 +205,8 @@ class Localizer:
         batch = self.as_batch(batch)
         check_batch(batch, self.is_bev, self.needs_lidar)
         from_scan = want_bev and self.pose_bev_source == "lidar"
-        if from_scan and not self.needs_lidar:
-            raise ConfigError(
-                "pose.bev_source=lidar: this model takes no LiDAR input, so its batches carry no scan; "
-                "use pose.bev_source=image, or a model trained with fusion=lidar / fusion=late"
-            )
+        if from_scan and not self.needs_lidar:  # also checked at construction; ``pose`` may be set later
+            raise ConfigError(self._NO_SCAN)
         bev_encoder = self.pose_bev_encoder() if want_bev and not from_scan else None
         batch = self._to_device(batch)
         out = embed_outputs(self.model, batch, want_bev=want_bev and not from_scan, bev_encoder=bev_encoder)

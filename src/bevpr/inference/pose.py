@@ -69,7 +69,7 @@ class PoseConfig:
             (any size: no encoder pass).
         bev_source: what the Cartesian pose BEVs are: ``image``, the encoder's visual BEV, or ``lidar``,
             a training-free raster of the scan on the same square (:func:`bevpr.inference.lidar_bev.lidar_bev`;
-            models with LiDAR input only). The coarse yaw comes from the model's polar BEV either way.
+            models with LiDAR input only). Every step, the coarse yaw included, then runs on the raster.
     """
 
     # the defaults of the Python API and of conf/pose/bev.yaml (which reads them from here); whiten,
