@@ -37,6 +37,19 @@ _M_MMAP_THRESHOLD = -3
 REUSE_BYTES = 1 << 30
 
 
+def _set_thresholds(nbytes: int) -> tuple[str | None, bool]:
+    """Set glibc's mmap and trim thresholds to ``nbytes`` -> (the C library's name if it is not glibc, else
+    None; whether glibc accepted both). Nothing is called off glibc."""
+    libc_name, _ = platform.libc_ver()
+    if libc_name != "glibc":
+        return libc_name or "unknown C library", False
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    ok = libc.mallopt(_M_MMAP_THRESHOLD, nbytes) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, nbytes) == 1
+    if nbytes < REUSE_BYTES:  # going back to small thresholds: also return what the heap holds free now
+        libc.malloc_trim(0)
+    return None, ok
+
+
 def configure_cpu_allocator(mode: str | None) -> str:
     """Apply ``cpu_allocator`` (``reuse`` | ``system``; None means ``system``) to this process; returns what
     was done, for the log. Raises :class:`ConfigError` naming ``cpu_allocator`` for any other value.
@@ -47,11 +60,9 @@ def configure_cpu_allocator(mode: str | None) -> str:
         raise ConfigError(f"cpu_allocator={mode!r}: expected one of {', '.join(CHOICES)}")
     if mode == "system":
         return "cpu_allocator=system: the C library's malloc thresholds left as they are (its defaults)"
-    libc_name, _ = platform.libc_ver()
-    if libc_name != "glibc":
-        return f"cpu_allocator=reuse: not glibc ({libc_name or 'unknown C library'}); allocator left as it is"
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-    ok = libc.mallopt(_M_MMAP_THRESHOLD, REUSE_BYTES) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, REUSE_BYTES) == 1
+    other, ok = _set_thresholds(REUSE_BYTES)
+    if other is not None:
+        return f"cpu_allocator=reuse: not glibc ({other}); allocator left as it is"
     if not ok:  # pragma: no cover - glibc accepts both values on every platform we know
         return "cpu_allocator=reuse: glibc refused mallopt; allocator left as it is"
     return (
@@ -72,13 +83,9 @@ def release_for_inference() -> str:
     allocations the heap failed to reuse was not traced. Inference allocates a few large blocks per batch,
     so the page faults ``reuse`` avoids cost little there. Returns what was done, for the log; a no-op off
     glibc."""
-    libc_name, _ = platform.libc_ver()
-    if libc_name != "glibc":
-        return "cpu_allocator: not glibc; nothing to release"
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-    libc.mallopt(_M_MMAP_THRESHOLD, _GLIBC_DEFAULT_BYTES)
-    libc.mallopt(_M_TRIM_THRESHOLD, _GLIBC_DEFAULT_BYTES)
-    libc.malloc_trim(0)
+    other, _ = _set_thresholds(_GLIBC_DEFAULT_BYTES)
+    if other is not None:
+        return f"cpu_allocator: not glibc ({other}); nothing to release"
     return "cpu_allocator: heap trimmed and glibc's mmap / trim thresholds (128 KiB) set for the test"
 
 

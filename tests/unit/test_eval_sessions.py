@@ -125,3 +125,21 @@ def test_recall_callback_yaw_error_equals_a_reference_on_all_polar_bevs(root, ba
     trainer = L.Trainer(accelerator="cpu", logger=False, callbacks=[small], enable_progress_bar=False)
     res = trainer.test(M(), datamodule=dm, verbose=False)[0]
     assert "test/yaw_err_p50" not in res and res["test/R@1"] == 1.0
+
+
+def test_polar_buffer_grows_past_the_announced_rows_and_drops_over_the_cap():
+    """Rows beyond the split's announced size (none announced here) grow the buffer without losing the
+    earlier ones; once the stack would pass max_polar_mb everything is dropped, not kept half."""
+    import torch
+
+    from bevpr.evaluation.callbacks import RecallCallback
+
+    chunks = [torch.randn(n, 2, 4, 8) for n in (3, 5, 2)]  # 128 B a row in float16
+    cb = RecallCallback(max_polar_mb=10 * 128 / 2**20)  # room for exactly 10 rows
+    cb._reset(expected_rows=0)
+    for c in chunks:
+        cb._keep_polar(c)
+    assert not cb._polar_dropped and cb._polar_rows == 10
+    assert torch.equal(cb._polar_buffer[:10], torch.cat(chunks).half())
+    cb._keep_polar(torch.randn(1, 2, 4, 8))  # an 11th row passes the cap
+    assert cb._polar_dropped and cb._polar_buffer is None

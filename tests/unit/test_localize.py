@@ -606,4 +606,7 @@ def test_lidar_pose_bev_recovers_a_moved_scan_end_to_end(world, tmp_path):
     # a model without LiDAR input has no scan to raster
     rgb = save_checkpoint(train_cfg(world.parent, *EQUIVARIANT_VANILLA), tmp_path / "rgb.ckpt")
     with pytest.raises(ConfigError, match=r"pose.bev_source=lidar: this model takes no LiDAR input"):
-        Localizer.from_checkpoint(rgb, pose=PoseConfig(bev_source="lidar")).build_map(world, "db", region="test")
+        Localizer.from_checkpoint(rgb, pose=PoseConfig(bev_source="lidar"))
+    rgb_loc = Localizer.from_checkpoint(rgb)
+    with pytest.raises(ConfigError, match=r"pose.bev_source=lidar: this model takes no LiDAR input"):
+        rgb_loc.pose = PoseConfig(bev_source="lidar")  # set later, as the experiments do

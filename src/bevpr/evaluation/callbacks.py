@@ -95,32 +95,29 @@ class RecallCallback(Callback):
             self._keep_polar(p.detach())
 
     def _keep_polar(self, p: torch.Tensor) -> None:
-        """Copy a batch of polar BEVs (b, C, R, S) into the float16 CPU buffer (or drop them all when the
-        split's polar BEVs would exceed ``max_polar_mb``: decided at the first batch when the split size is
-        known, so nothing is collected in vain)."""
+        """Copy a batch of polar BEVs (b, C, R, S) into the float16 CPU buffer, or drop them all when the
+        split's polar BEVs would exceed ``max_polar_mb`` (known at the first batch from the split size, so
+        nothing is collected in vain; checked again should more rows come than the split announced)."""
         per_row = p[0].numel() * 2
-        rows = max(self._expected_rows, self._polar_rows + len(p))
-        if self._polar_buffer is None and rows * per_row > self.max_polar_bytes:
-            self._polar_dropped = True
+        needed = self._polar_rows + len(p)
+        rows = max(self._expected_rows, needed)
+        if rows * per_row > self.max_polar_bytes:
+            self._polar_dropped, self._polar_buffer = True, None
             log.warning(
                 "recall: polar BEVs (%d x %s, %.0f MB) exceed max_polar_mb=%s; yaw error not evaluated",
                 rows, tuple(p.shape[1:]), rows * per_row / 2**20, self.max_polar_bytes / 2**20,
             )  # fmt: skip
             return
-        if self._polar_buffer is None:
-            self._polar_buffer = torch.empty((rows, *p.shape[1:]), dtype=torch.float16)
-        elif self._polar_rows + len(p) > len(self._polar_buffer):  # more rows than the split announced
-            if (self._polar_rows + len(p)) * per_row > self.max_polar_bytes:
-                self._polar_dropped, self._polar_buffer = True, None
-                log.warning(
-                    "recall: polar BEVs exceed max_polar_mb=%s; yaw error not evaluated", self.max_polar_bytes / 2**20
-                )
-                return
-            grown = torch.empty((2 * len(self._polar_buffer) + len(p), *p.shape[1:]), dtype=torch.float16)
-            grown[: self._polar_rows] = self._polar_buffer[: self._polar_rows]
-            self._polar_buffer = grown
-        self._polar_buffer[self._polar_rows : self._polar_rows + len(p)] = p
-        self._polar_rows += len(p)
+        old = self._polar_buffer
+        if old is None or needed > len(old):  # first batch, or more rows than announced: (re)allocate
+            cap = max(rows, 2 * len(old) if old is not None else 0)
+            self._polar_buffer = torch.empty(
+                (min(cap, int(self.max_polar_bytes // per_row)), *p.shape[1:]), dtype=torch.float16
+            )
+            if old is not None:
+                self._polar_buffer[: self._polar_rows] = old[: self._polar_rows]
+        self._polar_buffer[self._polar_rows : needed] = p
+        self._polar_rows = needed
 
     @staticmethod
     def _rows_per_rank(trainer, dataset) -> int:

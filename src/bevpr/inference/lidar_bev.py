@@ -25,8 +25,6 @@ import math
 import torch
 import torch.nn.functional as F
 
-LIDAR_BEV_CHANNELS = ("log1p_points_above_ground", "max_height_m")
-
 
 def lidar_bev(
     points: torch.Tensor,
@@ -62,7 +60,7 @@ def lidar_bev(
     j = torch.floor((p[..., 1] + bev_range) / step)
     keep &= (i >= 0) & (i < G) & (j >= 0) & (j < G)
     batch = torch.arange(B, device=p.device)[:, None].expand(B, P)
-    flat = (batch * G * G + i.clamp(0, G - 1).long() * G + j.clamp(0, G - 1).long())[keep]
+    flat = (batch * G * G + i.long() * G + j.long())[keep]  # cells of the kept points only, all in range
     z = p[..., 2][keep]
     count = torch.zeros(B * G * G, device=p.device).index_add_(0, flat, torch.ones_like(z))
     top = torch.zeros(B * G * G, device=p.device).scatter_reduce_(0, flat, z, reduce="amax", include_self=True)

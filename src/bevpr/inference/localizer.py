@@ -93,9 +93,7 @@ class Localizer:
         self.checkpoint_path: str | None = None
         self.map: LocalizationMap | None = None
         self._map_dataset = None
-        self.pose = pose if self.is_bev else None
-        if self.pose is not None and self.pose.bev_source == "lidar" and not self.needs_lidar:
-            raise ConfigError(self._NO_SCAN)
+        self.pose = pose  # checked by the setter (None for panorama models)
         self.rerank = bool(rerank)
         self.confidence = confidence
         self._bev_reader: RowReader | None = None  # reads the candidates' BEVs without mapping the file
@@ -168,6 +166,18 @@ class Localizer:
         return self.pose.bev_grid_size or getattr(getattr(self.model, "encoder", None), "grid_size", None)
 
     @property
+    def pose(self) -> PoseConfig | None:
+        """Metric pose settings (None: retrieval only; always None for models without a BEV)."""
+        return self._pose
+
+    @pose.setter
+    def pose(self, value: PoseConfig | None) -> None:
+        value = value if self.is_bev else None
+        if value is not None and value.bev_source == "lidar" and not self.needs_lidar:
+            raise ConfigError(self._NO_SCAN)
+        self._pose = value
+
+    @property
     def pose_bev_source(self) -> str | None:
         """``pose.bev_source`` (``image`` or ``lidar``), None without pose estimation."""
         return None if self.pose is None else self.pose.bev_source
@@ -204,9 +214,7 @@ class Localizer:
         want_bev = self.pose is not None if want_bev is None else want_bev
         batch = self.as_batch(batch)
         check_batch(batch, self.is_bev, self.needs_lidar)
-        from_scan = want_bev and self.pose_bev_source == "lidar"
-        if from_scan and not self.needs_lidar:  # also checked at construction; ``pose`` may be set later
-            raise ConfigError(self._NO_SCAN)
+        from_scan = want_bev and self.pose_bev_source == "lidar"  # the pose setter checked the model has scans
         bev_encoder = self.pose_bev_encoder() if want_bev and not from_scan else None
         batch = self._to_device(batch)
         out = embed_outputs(self.model, batch, want_bev=want_bev and not from_scan, bev_encoder=bev_encoder)
