@@ -13,7 +13,7 @@ find "$src" -name test_summary.json -printf '%h\n' | sort | while read -r run; d
   out="$dst/${run#"$src"/}"
   mkdir -p "$out"
   for f in config.yaml checkpoint_config.yaml test_metrics.json test_queries.csv test_summary.json study_run.json train.log evaluate.log data_wait.json run_label.txt; do
-    [ -f "$run/$f" ] && cp "$run/$f" "$out/$f"
+    if [ -f "$run/$f" ]; then cp "$run/$f" "$out/$f"; fi  # not `[ ] && cp`: under set -e a missing last file failed the script
   done
 done
 echo "archived to $dst: $(find "$dst" -name test_summary.json | wc -l) runs"
