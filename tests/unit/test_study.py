@@ -88,6 +88,45 @@ def test_interrupted_training_resumes_from_its_own_last_ckpt_and_blocks_nothing_
     assert any(a.startswith("ckpt_path=") for a in fake.calls[-1])
 
 
+def test_evaluation_of_a_training_without_its_checkpoint_is_blocked_and_budgeted_as_a_retraining(tmp_path):
+    """Run files archived without checkpoints (or trained on another machine): the training is done, but its
+    evaluation cannot run. It is skipped with a message naming the missing file, and the budget counts the
+    training again; once best.ckpt is there, the evaluation runs."""
+    from bevpr.study.budget import budget_markdown
+
+    p = tmp_path / "ev.yaml"
+    p.write_text(
+        "seeds: [0]\narms:\n  a: {train: [encoder=vanilla], minutes: 6}\n"
+        "evaluations:\n  night: {overrides: ['data.test.queries=[night]'], minutes: 3}\n"
+    )
+    study = load_study(p)
+    items = expand_runs(study, tmp_path / "runs")
+    train, ev = items
+    write_run(train.run_dir, 0, np.arange(M) < 30)  # test files, no checkpoints/
+    assert run_status(train) == "done" and run_status(ev) == "blocked"
+    lines, left = budget_lines(items)
+    assert left == pytest.approx(9.0)  # the training again (6) and its evaluation (3)
+    assert "checkpoint missing: counted as trained again" in lines[0]
+    assert "| ev | 1 | 1 | 1 | 1 | 0 (0 min) | 0.1 | 0.1 |" in budget_markdown([study], tmp_path / "runs", renders=False)
+    calls, out = [], []
+    counts = run_all(items, execute=lambda argv, log: calls.append(argv) or 0, print_fn=out.append)
+    assert counts["blocked"] == 1 and counts["ran"] == 0 and calls == []
+    ckpt = train.run_dir / "checkpoints" / "best.ckpt"
+    assert any(f"{ckpt} is not there" in line and "to retrain it" in line for line in out)
+    ckpt.parent.mkdir()
+    ckpt.write_bytes(b"")
+    assert run_status(ev) == "pending"
+
+    def evaluate(argv, log):
+        calls.append(argv)
+        write_run(ev.run_dir, 0, np.arange(M) < 20)
+        return 0
+
+    counts = run_all(items, execute=evaluate, print_fn=out.append)
+    assert counts == {"done_before": 1, "ran": 1, "failed": 0, "blocked": 0}
+    assert f"ckpt_path={ckpt.resolve()}" in calls[0] and budget_lines(items)[1] == 0
+
+
 def test_report_wording_follows_the_paired_test(tmp_path):
     study = load_study(_study(tmp_path, 38, 12))
     items = expand_runs(study, tmp_path / "runs")

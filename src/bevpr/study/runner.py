@@ -8,6 +8,10 @@ epoch in progress:
   skipped. ``study_run.json`` beside them records the command, wall time, exit status and commit.
 - **resume**: a training folder with ``checkpoints/last.ckpt`` (saved after every epoch) but no test
   files restarts from it (``ckpt_path=<that file>``, never a search elsewhere).
+- **blocked**: an evaluation whose training is done but whose ``checkpoints/best.ckpt`` is not there: the
+  training's run files came from elsewhere (the committed archive holds no checkpoints, and a study run on
+  another machine leaves its checkpoints there). Skipped with a message; moving that training's folder
+  aside retrains it (the dry run and the budget count that training again).
 - **pending**: everything else (an evaluation waits for its training's ``best.ckpt``).
 
 With ``launcher`` (e.g. ``submitit_slurm``) each run is a one-job Hydra multirun through that launcher
@@ -32,12 +36,34 @@ RECORD = "study_run.json"
 
 
 def run_status(item: RunItem) -> str:
-    """``done`` | ``resume`` | ``pending`` (see the module doc)."""
+    """``done`` | ``resume`` | ``blocked`` | ``pending`` (see the module doc)."""
     if all((item.run_dir / f).is_file() for f in DONE_FILES):
         return "done"
     if item.kind == "train" and (item.run_dir / "checkpoints" / "last.ckpt").is_file():
         return "resume"
+    if missing_checkpoint(item) is not None:
+        return "blocked"
     return "pending"
+
+
+def missing_checkpoint(item: RunItem) -> Path | None:
+    """The ``best.ckpt`` an evaluation needs when its training is done but that file is not there, else None."""
+    if item.kind != "evaluate" or item.parent is None:
+        return None
+    if not all((item.parent.run_dir / f).is_file() for f in DONE_FILES):
+        return None  # the training has yet to run (or finish): the evaluation waits
+    ckpt = item.parent.run_dir / "checkpoints" / "best.ckpt"
+    return None if ckpt.is_file() else ckpt
+
+
+def retrainings(items: Sequence[RunItem]) -> list[RunItem]:
+    """The finished trainings whose checkpoint is missing while an evaluation of ``items`` still needs it
+    (each once, in order): the work left includes training them again."""
+    out: list[RunItem] = []
+    for it in items:
+        if run_status(it) == "blocked" and it.parent not in out:
+            out.append(it.parent)
+    return out
 
 
 def command(item: RunItem, launcher: str | None = None, python: str = sys.executable) -> list[str]:
@@ -198,6 +224,15 @@ def run_all(
                         counts["blocked"] += 1
                         print_fn(f"skip {it.label}: its training failed")
                         continue
+                    ckpt = missing_checkpoint(it)
+                    if ckpt is not None:
+                        pending.remove(it)
+                        counts["blocked"] += 1
+                        print_fn(
+                            f"skip {it.label}: its training is done but {ckpt} is not there (run files from "
+                            f"another machine or the archive?); move {it.parent.run_dir} aside to retrain it"
+                        )
+                        continue
                     if it.parent is not None and run_status(it.parent) != "done":
                         continue  # waits for its training
                     pending.remove(it)
@@ -214,14 +249,17 @@ def run_all(
 
 
 def budget_lines(items: Sequence[RunItem], jobs: int = 1) -> tuple[list[str], float]:
-    """Dry run: one line per run (status, minutes, measured or estimate) and the minutes left."""
+    """Dry run: one line per run (status, minutes, measured or estimate) and the minutes left, which include
+    training again the finished trainings whose checkpoint a blocked evaluation needs."""
     measured = measured_minutes(items)
+    again = retrainings(items)
     lines, left = [], 0.0
     for it in items:
         st = run_status(it)
         m, real = estimate_minutes(it, measured)
-        if st != "done":
+        if st != "done" or it in again:
             left += m
         src = "measured here" if real else it.cost
-        lines.append(f"{st:8s} {m:6.1f} min ({src})  {it.label}  -> {it.run_dir}")
+        note = "  (checkpoint missing: counted as trained again)" if it in again else ""
+        lines.append(f"{st:8s} {m:6.1f} min ({src})  {it.label}  -> {it.run_dir}{note}")
     return lines, left / max(1, jobs)
