@@ -76,3 +76,102 @@ def test_netvlad_under_bf16_autocast_computes_in_fp32():
     assert got.dtype == torch.float32
     torch.testing.assert_close(got, head(x.bfloat16().float()), atol=1e-6, rtol=0)  # only the input's rounding
     assert (got - ref).abs().max() < 0.05
+
+
+def _clustered_cells(k: int = 8, c: int = 16, per: int = 120, noise: float = 0.05, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    centres = F.normalize(torch.randn(k, c, generator=g), dim=1)
+    cells = centres.repeat_interleave(per, 0) + noise * torch.randn(k * per, c, generator=g)
+    return centres, cells, torch.arange(k).repeat_interleave(per)
+
+
+def _fit(head: NetVLADHead, cells: torch.Tensor) -> float:
+    """Mean cosine of the cells to their nearest centroid (1 = every cell on a centroid)."""
+    return float((F.normalize(cells, dim=1) @ head.centroids.detach().T).max(dim=1).values.mean())
+
+
+def test_kmeans_init_puts_the_centroids_on_the_features_and_the_assignment_follows_them():
+    centres, cells, label = _clustered_cells(seed=1)  # not the head's seed: its random centroids are other vectors
+    head = NetVLADHead(in_channels=16, clusters=8, alpha=10.0)
+    random_fit = _fit(head, cells)
+    head.init_from_features(cells)
+    # k-means may merge two of the 8 groups (a local minimum), never leave the centroids where random ones are
+    assert random_fit < 0.6 and _fit(head, cells) > 0.9
+    assert (centres @ head.centroids.detach().T).max(dim=1).values.gt(0.99).sum() >= 4
+    assert torch.allclose(head.centroids.norm(dim=1), torch.ones(8), atol=1e-5)
+    # the assignment conv goes with the centroids: its argmax is the nearest centroid of every cell
+    x = F.normalize(cells, dim=1)
+    logits = head.assign.weight[:, :, 0, 0] @ x.T + head.assign.bias[:, None]
+    assert torch.equal(logits.argmax(0), (x @ head.centroids.detach().T).argmax(1))
+    with pytest.raises(ValueError, match=r"expected \(N, 16\)"):
+        head.init_from_features(cells[:, :4])
+    with pytest.raises(ValueError, match="aggregator.init: expected one of"):
+        NetVLADHead(in_channels=16, clusters=8, init="kmean")
+
+
+class _TinyModel(torch.nn.Module):
+    """Stands in for a PlaceModel: features with a BatchNorm, then the NetVLAD head as ``aggregator``."""
+
+    def __init__(self, head: NetVLADHead):
+        super().__init__()
+        self.norm = torch.nn.BatchNorm2d(16)
+        self.aggregator = head
+
+    def forward(self, batch):
+        return {"descriptor": self.aggregator(self.norm(batch["x"]))}
+
+
+def test_init_from_batches_clusters_the_heads_input_without_moving_batchnorm_statistics():
+    from bevpr.models.aggregators_netvlad import init_netvlad_from_batches
+
+    centres, cells, _ = _clustered_cells(per=60, seed=1)
+    fmap = cells.reshape(4, 6, 20, 16).permute(0, 3, 1, 2).contiguous()  # 4 batches' worth of (B, C, H, W)
+    batches = [{"x": fmap[i : i + 1]} for i in range(4)]
+    head = NetVLADHead(in_channels=16, clusters=8, init_samples=300)
+    model = _TinyModel(head).train()
+    before = head.centroids.detach().clone()
+    n = init_netvlad_from_batches(model, batches)
+    assert n == 300  # stopped once 300 cells were in (3 batches of 120), then drew 300 of them
+    assert model.training and torch.equal(model.norm.running_mean, torch.zeros(16)), "eval mode while recording"
+    assert not torch.allclose(head.centroids, before)
+    # the head clusters what it receives (the BatchNorm's output in eval mode: the input itself here)
+    seen = cells[:360]  # the 3 batches recorded: 6 of the 8 groups
+    assert _fit(head, seen) > 0.9 and _fit(NetVLADHead(in_channels=16, clusters=8), seen) < 0.6
+    random_head = NetVLADHead(in_channels=16, clusters=8, init="random")
+    assert init_netvlad_from_batches(_TinyModel(random_head), batches) == 0
+
+
+def test_training_sets_the_clusters_before_its_first_step_and_not_when_resuming():
+    """PlaceRecognitionModule.on_fit_start: k-means of the head's input on training batches, then rank 0's clusters
+    (broadcast) for every rank; a resumed fit keeps the checkpoint's clusters."""
+    import types
+
+    from bevpr.data import keys
+    from bevpr.training.module import PlaceRecognitionModule
+    from tests.fixtures.config import compose_train
+
+    cfg = compose_train("encoder=panorama", "aggregator=netvlad", "debug=fast", "paths.output_dir=unused")
+    H, W = cfg.datamodule.panorama_size
+    batches = [{keys.PANORAMA: torch.randn(4, 3, H, W)} for _ in range(3)]
+    rank0 = F.normalize(torch.randn(16, cfg.encoder.out_channels), dim=1)
+    seen: list[torch.Tensor] = []
+
+    def broadcast(x, src=0):
+        seen.append(x.clone())
+        return rank0
+
+    def fit_start(ckpt_path):
+        m = PlaceRecognitionModule(cfg)
+        dm = types.SimpleNamespace(train_dataloader=lambda: iter(batches))
+        strategy = types.SimpleNamespace(batch_to_device=lambda b: b, broadcast=broadcast)
+        m._trainer = types.SimpleNamespace(ckpt_path=ckpt_path, datamodule=dm, strategy=strategy)
+        before = m.model.aggregator.centroids.detach().clone()
+        m.on_fit_start()
+        return before, m.model.aggregator
+
+    before, head = fit_start(None)
+    assert len(seen) == 1 and not torch.allclose(seen[0], before), "this rank's k-means moved the clusters"
+    torch.testing.assert_close(head.centroids.detach(), rank0)  # then rank 0's clusters are the ones kept
+    torch.testing.assert_close(head.assign.bias.detach(), -head.alpha * rank0.square().sum(1))
+    before, head = fit_start("last.ckpt")
+    assert len(seen) == 1 and torch.equal(head.centroids.detach(), before)

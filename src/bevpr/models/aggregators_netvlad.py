@@ -8,7 +8,13 @@ and the descriptor stacks the assignment-weighted residual sums
     V_k = sum_n a_k(n) (x_n - c_k)        (K, C)
 
 each L2-normalized ("intra-normalization"), then the whole (K * C) vector L2-normalized, optionally projected
-to ``out_dim`` (linear, then L2-normalized again). The sum runs over every cell, so on a polar BEV the
+to ``out_dim`` (linear, then L2-normalized again).
+
+The clusters start, as in the NetVLAD paper, from k-means of the local features the head will pool (``init:
+kmeans``, the default): before the first training step :func:`init_netvlad_from_batches` runs the untrained
+model on a few training batches, clusters the normalized cells with FAISS and sets the centroids and the
+assignment conv from them. Random unit centroids (``init: random``) leave most clusters far from every feature on
+the unit sphere, so a few clusters take all the assignment mass. The sum runs over every cell, so on a polar BEV the
 descriptor is exactly invariant to a circular shift of the sectors (a yaw of the rig by whole sectors).
 Computed in fp32 with autocast off whatever the model's precision, like the other aggregators
 (:mod:`bevpr.models.precision`): descriptors leave the model in fp32.
@@ -34,25 +40,70 @@ class NetVLADHead(nn.Module):
             The centroids start as random unit vectors (no data to cluster at construction) and are learned.
         out_dim: None (keep K * C) or the size of a final linear projection.
         seed: generator seed of the centroid initialisation (the model seed is set before building anyway).
+        init: ``kmeans`` (the training sets the centroids from k-means of the features before its first step:
+            :func:`init_netvlad_from_batches`) or ``random`` (keep the random unit centroids).
+        init_samples: at most this many feature cells go into the k-means.
     """
 
+    INITS = ("kmeans", "random")
+
     def __init__(
-        self, in_channels: int, clusters: int = 16, alpha: float = 10.0, out_dim: int | None = None, seed: int = 0
+        self,
+        in_channels: int,
+        clusters: int = 16,
+        alpha: float = 10.0,
+        out_dim: int | None = None,
+        seed: int = 0,
+        init: str = "kmeans",
+        init_samples: int = 50_000,
     ):
         super().__init__()
         if in_channels < 1 or clusters < 1:
             raise ValueError(f"NetVLADHead: in_channels and clusters must be >= 1, got {in_channels}, {clusters}")
+        if init not in self.INITS:
+            raise ValueError(f"aggregator.init: expected one of {self.INITS}, got {init!r}")
+        if int(init_samples) < clusters:
+            raise ValueError(f"aggregator.init_samples: expected at least clusters={clusters}, got {init_samples}")
         self.in_channels = in_channels
         self.clusters = clusters
+        self.alpha = float(alpha)
+        self.init = init
+        self.init_samples = int(init_samples)
+        self.seed = int(seed)
         g = torch.Generator().manual_seed(int(seed))
-        c = F.normalize(torch.randn(clusters, in_channels, generator=g), dim=1)
-        self.centroids = nn.Parameter(c)
+        self.centroids = nn.Parameter(F.normalize(torch.randn(clusters, in_channels, generator=g), dim=1))
         self.assign = nn.Conv2d(in_channels, clusters, kernel_size=1, bias=True)
-        with torch.no_grad():
-            self.assign.weight.copy_((2.0 * alpha * c)[:, :, None, None])
-            self.assign.bias.copy_(-alpha * c.square().sum(1))
+        self.set_centroids(self.centroids.detach())
         self.proj = nn.Linear(clusters * in_channels, int(out_dim)) if out_dim else None
         self.out_dim = int(out_dim) if out_dim else clusters * in_channels
+
+    @torch.no_grad()
+    def set_centroids(self, c: torch.Tensor) -> None:
+        """Centroids (K, C) and the soft assignment that goes with them: w_k = 2 alpha c_k, b_k = -alpha |c_k|^2,
+        so that a_k(n) = softmax_k(-alpha |x_n - c_k|^2) for unit x_n (soft nearest centroid)."""
+        c = c.to(self.centroids)
+        if c.shape != self.centroids.shape:
+            raise ValueError(f"NetVLADHead.set_centroids: expected {tuple(self.centroids.shape)}, got {tuple(c.shape)}")
+        self.centroids.copy_(c)
+        self.assign.weight.copy_((2.0 * self.alpha * c)[:, :, None, None])
+        self.assign.bias.copy_(-self.alpha * c.square().sum(1))
+
+    def init_from_features(self, cells: torch.Tensor) -> None:
+        """k-means (FAISS, 25 iterations, best of 3 seeded restarts) of ``cells`` (N, C), L2-normalized per row as in
+        :meth:`forward`; the K centroids (normalized back onto the unit sphere) then set the head."""
+        import faiss
+        import numpy as np
+
+        if cells.ndim != 2 or cells.shape[1] != self.in_channels:
+            raise ValueError(f"NetVLADHead.init_from_features: expected (N, {self.in_channels}), got {tuple(cells.shape)}")
+        if cells.shape[0] < self.clusters:
+            raise ValueError(
+                f"NetVLADHead.init_from_features: {cells.shape[0]} feature cells for {self.clusters} clusters"
+            )
+        x = np.ascontiguousarray(F.normalize(cells.detach().float().cpu(), dim=1).numpy())
+        km = faiss.Kmeans(self.in_channels, self.clusters, niter=25, nredo=3, seed=self.seed, verbose=False)
+        km.train(x)
+        self.set_centroids(F.normalize(torch.from_numpy(km.centroids.copy()), dim=1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != self.in_channels:
@@ -68,3 +119,44 @@ class NetVLADHead(nn.Module):
             if self.proj is not None:
                 vlad = F.normalize(self.proj(vlad), dim=1)
             return vlad
+
+
+@torch.no_grad()
+def init_netvlad_from_batches(model: nn.Module, batches, head: NetVLADHead | None = None) -> int:
+    """NetVLAD's k-means initialisation from data: run ``model`` (a PlaceModel, in eval mode for the duration,
+    so no BatchNorm statistic moves) on ``batches`` (an iterable of input dicts already on the model's device),
+    record the input of its NetVLAD head (the panorama feature map or the fused polar BEV, (B, C, H, W)), draw at
+    most ``head.init_samples`` cells (seeded) and set the head's clusters from their k-means.
+
+    Returns the number of cells clustered (0 when the model has no NetVLAD head or its ``init`` is ``random``).
+    """
+    head = head if head is not None else getattr(model, "aggregator", None)
+    if not isinstance(head, NetVLADHead) or head.init != "kmeans":
+        return 0
+    cells: list[torch.Tensor] = []
+
+    def grab(_module, args):
+        x = as_fp32(args[0]).detach()
+        cells.append(x.permute(0, 2, 3, 1).reshape(-1, x.shape[1]).cpu())
+
+    handle = head.register_forward_pre_hook(grab)
+    was_training = model.training
+    model.eval()
+    try:
+        n = 0
+        for batch in batches:
+            model(batch)
+            n += cells[-1].shape[0]
+            if n >= head.init_samples:
+                break
+    finally:
+        handle.remove()
+        model.train(was_training)
+    if not cells:
+        raise ValueError("init_netvlad_from_batches: no batch to cluster (empty training loader?)")
+    x = torch.cat(cells)
+    if x.shape[0] > head.init_samples:
+        g = torch.Generator().manual_seed(head.seed)
+        x = x[torch.randperm(x.shape[0], generator=g)[: head.init_samples]]
+    head.init_from_features(x)
+    return int(x.shape[0])

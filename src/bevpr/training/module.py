@@ -7,6 +7,7 @@ carries it and ``PlaceRecognitionModule.load_from_checkpoint(path)`` rebuilds th
 
 from __future__ import annotations
 
+import logging
 import random
 
 import lightning as L
@@ -20,6 +21,8 @@ from bevpr.geometry.transforms import wrap_angle
 from bevpr.models.precision import as_fp32, fp32, resolve_config_precision
 from bevpr.training.losses import triplet_margin_loss, yaw_cross_entropy
 from bevpr.training.mining import batch_hard, pair_masks
+
+log = logging.getLogger(__name__)
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -58,6 +61,24 @@ class PlaceRecognitionModule(L.LightningModule):
         self.yaw_weight = float(loss.get("yaw_weight", 0.001))
         self.positive_radius = float(loss.get("positive_radius", data.get("positive_radius", 2.0)))
         self.negative_radius = float(loss.get("negative_radius", data.get("negative_radius", 3.0)))
+
+    def on_fit_start(self) -> None:
+        """NetVLAD's k-means cluster initialisation from training batches, before the first step (not when
+        resuming: the checkpoint holds the learned clusters). Under DDP rank 0's clusters are broadcast."""
+        import itertools
+
+        from bevpr.models.aggregators_netvlad import NetVLADHead, init_netvlad_from_batches
+
+        head = getattr(self.model, "aggregator", None)
+        if not isinstance(head, NetVLADHead) or head.init != "kmeans" or self.trainer.ckpt_path:
+            return
+        dm = self.trainer.datamodule
+        if dm is None:
+            raise ValueError("aggregator.init=kmeans needs the training's datamodule (or set aggregator.init=random)")
+        batches = (self.trainer.strategy.batch_to_device(b) for b in itertools.islice(dm.train_dataloader(), 8))
+        n = init_netvlad_from_batches(self.model, batches, head)
+        head.set_centroids(self.trainer.strategy.broadcast(head.centroids.detach().cpu(), src=0))
+        log.info("netvlad: %d clusters from k-means of %d feature cells of training batches", head.clusters, n)
 
     # ----------------------------------------------------------------- forward
     def forward(self, batch: dict) -> dict:
