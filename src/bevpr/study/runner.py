@@ -11,7 +11,8 @@ epoch in progress:
 - **blocked**: an evaluation whose training is done but whose ``checkpoints/best.ckpt`` is not there: the
   training's run files came from elsewhere (the committed archive holds no checkpoints, and a study run on
   another machine leaves its checkpoints there). Skipped with a message; moving that training's folder
-  aside retrains it (the dry run and the budget count that training again).
+  aside retrains it (the dry run and the budget count that training again). A training shared by several
+  studies then gives all of them the new run's numbers once its files are archived.
 - **pending**: everything else (an evaluation waits for its training's ``best.ckpt``).
 
 With ``launcher`` (e.g. ``submitit_slurm``) each run is a one-job Hydra multirun through that launcher
@@ -35,9 +36,13 @@ DONE_FILES = ("test_queries.csv", "test_summary.json")
 RECORD = "study_run.json"
 
 
+def _finished(run_dir: Path) -> bool:
+    return all((run_dir / f).is_file() for f in DONE_FILES)
+
+
 def run_status(item: RunItem) -> str:
     """``done`` | ``resume`` | ``blocked`` | ``pending`` (see the module doc)."""
-    if all((item.run_dir / f).is_file() for f in DONE_FILES):
+    if _finished(item.run_dir):
         return "done"
     if item.kind == "train" and (item.run_dir / "checkpoints" / "last.ckpt").is_file():
         return "resume"
@@ -50,7 +55,7 @@ def missing_checkpoint(item: RunItem) -> Path | None:
     """The ``best.ckpt`` an evaluation needs when its training is done but that file is not there, else None."""
     if item.kind != "evaluate" or item.parent is None:
         return None
-    if not all((item.parent.run_dir / f).is_file() for f in DONE_FILES):
+    if not _finished(item.parent.run_dir):
         return None  # the training has yet to run (or finish): the evaluation waits
     ckpt = item.parent.run_dir / "checkpoints" / "best.ckpt"
     return None if ckpt.is_file() else ckpt
