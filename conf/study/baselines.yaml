@@ -23,7 +23,7 @@ comparisons:
   - {a: netvlad_pano, b: netvlad_pano_random}
   - {a: netvlad_bev, b: netvlad_bev_random}
   - {a: netvlad_pano, b: pano_gem_rgb}
-  - {a: deformable_rgb, b: netvlad_pano}
+  - {a: deformable_rgb, b: netvlad_pano, claim: {paper: "tab:vpr_result, NCLT R@1: deformable 81.3 vs NetVLAD on the panorama 52.6 (Pittsburgh-pretrained, fine-tuned)", expect: a}}
   - {a: deformable_rgb, b: netvlad_bev}
   - {a: deformable_fusion, b: scan_context}
   - {a: deformable_rgb, b: scan_context}
