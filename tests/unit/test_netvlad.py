@@ -1,5 +1,6 @@
 """NetVLAD head: equal to a reference loop, unit norm, sector-shift invariant, wired into the model config."""
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -107,6 +108,25 @@ def test_kmeans_init_puts_the_centroids_on_the_features_and_the_assignment_follo
         head.init_from_features(cells[:, :4])
     with pytest.raises(ValueError, match="aggregator.init: expected one of"):
         NetVLADHead(in_channels=16, clusters=8, init="kmean")
+
+
+def test_kmeans_init_measures_alpha_so_the_nearest_centroid_weighs_100_times_the_second():
+    """Cells crowded in a small cap of the sphere (as an untrained backbone's): alpha = 10 assigns them almost
+    uniformly; the measured alpha gives a mean log-ratio of ln(100) between a cell's first and second cluster."""
+    g = torch.Generator().manual_seed(3)
+    cells = F.normalize(torch.ones(2000, 32) + 0.15 * torch.randn(2000, 32, generator=g), dim=1)
+    head = NetVLADHead(in_channels=32, clusters=8, alpha=10.0)
+
+    def assignment(h):
+        return torch.softmax(h.assign.weight[:, :, 0, 0] @ cells.T + h.assign.bias[:, None], dim=0)  # (K, N)
+
+    with torch.no_grad():
+        head.set_centroids(F.normalize(torch.ones(8, 32) + 0.15 * torch.randn(8, 32, generator=g), dim=1))
+        assert assignment(head).max(0).values.mean() < 0.3  # alpha = 10 in the cap: near-uniform
+        head.init_from_features(cells)
+        top2 = torch.log(assignment(head)).topk(2, dim=0).values
+    assert head.alpha > 10.0
+    assert float((top2[0] - top2[1]).mean()) == pytest.approx(float(np.log(100.0)), rel=1e-3)
 
 
 class _TinyModel(torch.nn.Module):

@@ -38,6 +38,8 @@ class NetVLADHead(nn.Module):
         alpha: sharpness of the initial soft assignment; the 1x1 assignment conv starts as
             w_k = 2 alpha c_k, b_k = -alpha |c_k|^2, i.e. softmax(-alpha |x - c_k|^2) (soft nearest centroid).
             The centroids start as random unit vectors (no data to cluster at construction) and are learned.
+            The k-means initialisation replaces ``alpha`` by one measured on the features (see
+            :meth:`init_from_features`).
         out_dim: None (keep K * C) or the size of a final linear projection.
         seed: generator seed of the centroid initialisation (the model seed is set before building anyway).
         init: ``kmeans`` (the training sets the centroids from k-means of the features before its first step:
@@ -90,7 +92,13 @@ class NetVLADHead(nn.Module):
 
     def init_from_features(self, cells: torch.Tensor) -> None:
         """k-means (FAISS, 25 iterations, best of 3 seeded restarts) of ``cells`` (N, C), L2-normalized per row as in
-        :meth:`forward`; the K centroids (normalized back onto the unit sphere) then set the head."""
+        :meth:`forward`; the K centroids (normalized back onto the unit sphere) then set the head, with ``alpha``
+        measured on the same cells: alpha = ln(100) / mean(d_2 - d_1), d_1 and d_2 a cell's squared distances to
+        its nearest and second-nearest centroid, so that on average a cell's nearest centroid gets 100 times the
+        assignment of the second. A fixed alpha does not fit the features: an untrained backbone's cells crowd
+        into a small cap of the sphere, where alpha = 10 assigns every cell almost uniformly to every cluster and
+        the residual sums of all clusters look alike (k-means centroids with alpha = 10 scored below random ones
+        in the baselines study)."""
         import faiss
         import numpy as np
 
@@ -103,7 +111,15 @@ class NetVLADHead(nn.Module):
         x = np.ascontiguousarray(F.normalize(cells.detach().float().cpu(), dim=1).numpy())
         km = faiss.Kmeans(self.in_channels, self.clusters, niter=25, nredo=3, seed=self.seed, verbose=False)
         km.train(x)
-        self.set_centroids(F.normalize(torch.from_numpy(km.centroids.copy()), dim=1))
+        c = np.ascontiguousarray(km.centroids / np.linalg.norm(km.centroids, axis=1, keepdims=True), dtype=np.float32)
+        if self.clusters > 1:
+            index = faiss.IndexFlatL2(self.in_channels)
+            index.add(c)
+            d2, _ = index.search(x, 2)  # squared L2 to the two nearest centroids
+            gap = float(np.mean(d2[:, 1] - d2[:, 0]))
+            if gap > 0:
+                self.alpha = float(np.log(100.0) / gap)
+        self.set_centroids(torch.from_numpy(c))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != self.in_channels:
