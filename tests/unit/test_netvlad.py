@@ -147,7 +147,7 @@ def test_init_from_batches_clusters_the_heads_input_without_moving_batchnorm_sta
     centres, cells, _ = _clustered_cells(per=60, seed=1)
     fmap = cells.reshape(4, 6, 20, 16).permute(0, 3, 1, 2).contiguous()  # 4 batches' worth of (B, C, H, W)
     batches = [{"x": fmap[i : i + 1]} for i in range(4)]
-    head = NetVLADHead(in_channels=16, clusters=8, init_samples=300)
+    head = NetVLADHead(in_channels=16, clusters=8, init="kmeans", init_samples=300)
     model = _TinyModel(head).train()
     before = head.centroids.detach().clone()
     n = init_netvlad_from_batches(model, batches)
@@ -170,7 +170,8 @@ def test_training_sets_the_clusters_before_its_first_step_and_not_when_resuming(
     from bevpr.training.module import PlaceRecognitionModule
     from tests.fixtures.config import compose_train
 
-    cfg = compose_train("encoder=panorama", "aggregator=netvlad", "debug=fast", "paths.output_dir=unused")
+    over = ("encoder=panorama", "aggregator=netvlad", "debug=fast", "paths.output_dir=unused")
+    cfg = compose_train(*over, "aggregator.init=kmeans")
     H, W = cfg.datamodule.panorama_size
     batches = [{keys.PANORAMA: torch.randn(4, 3, H, W)} for _ in range(3)]
     rank0 = F.normalize(torch.randn(16, cfg.encoder.out_channels), dim=1)
@@ -195,3 +196,6 @@ def test_training_sets_the_clusters_before_its_first_step_and_not_when_resuming(
     torch.testing.assert_close(head.assign.bias.detach(), -head.alpha * rank0.square().sum(1))
     before, head = fit_start("last.ckpt")
     assert len(seen) == 1 and torch.equal(head.centroids.detach(), before)
+    cfg = compose_train(*over)  # the default, init=random: the random clusters stay
+    before, head = fit_start(None)
+    assert head.init == "random" and len(seen) == 1 and torch.equal(head.centroids.detach(), before)

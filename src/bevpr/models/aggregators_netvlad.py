@@ -10,11 +10,13 @@ and the descriptor stacks the assignment-weighted residual sums
 each L2-normalized ("intra-normalization"), then the whole (K * C) vector L2-normalized, optionally projected
 to ``out_dim`` (linear, then L2-normalized again).
 
-The clusters start, as in the NetVLAD paper, from k-means of the local features the head will pool (``init:
-kmeans``, the default): before the first training step :func:`init_netvlad_from_batches` runs the untrained
-model on a few training batches, clusters the normalized cells with FAISS and sets the centroids and the
-assignment conv from them. Random unit centroids (``init: random``) leave most clusters far from every feature on
-the unit sphere, so a few clusters take all the assignment mass. The sum runs over every cell, so on a polar BEV the
+The clusters start as random unit vectors (``init: random``, the default) or, as in the NetVLAD paper (whose
+backbone is pretrained), from k-means of the local features the head will pool (``init: kmeans``): before the
+first training step :func:`init_netvlad_from_batches` runs the model on a few training batches, clusters the
+normalized cells with FAISS and sets the centroids, the assignment conv and its sharpness from them. Use k-means
+with a pretrained backbone. From scratch the features carry no structure yet: an untrained backbone's cells crowd
+into a tiny cap of the sphere, k-means centroids sit inside it, and the panorama NetVLAD trained from them scored
+below the random start in the baselines study (``experiments/results/baselines.md``). The sum runs over every cell, so on a polar BEV the
 descriptor is exactly invariant to a circular shift of the sectors (a yaw of the rig by whole sectors).
 Computed in fp32 with autocast off whatever the model's precision, like the other aggregators
 (:mod:`bevpr.models.precision`): descriptors leave the model in fp32.
@@ -42,12 +44,12 @@ class NetVLADHead(nn.Module):
             :meth:`init_from_features`).
         out_dim: None (keep K * C) or the size of a final linear projection.
         seed: generator seed of the centroid initialisation (the model seed is set before building anyway).
-        init: ``kmeans`` (the training sets the centroids from k-means of the features before its first step:
-            :func:`init_netvlad_from_batches`) or ``random`` (keep the random unit centroids).
+        init: ``random`` (keep the random unit centroids) or ``kmeans`` (the training sets the centroids from
+            k-means of the features before its first step: :func:`init_netvlad_from_batches`).
         init_samples: at most this many feature cells go into the k-means.
     """
 
-    INITS = ("kmeans", "random")
+    INITS = ("random", "kmeans")
 
     def __init__(
         self,
@@ -56,7 +58,7 @@ class NetVLADHead(nn.Module):
         alpha: float = 10.0,
         out_dim: int | None = None,
         seed: int = 0,
-        init: str = "kmeans",
+        init: str = "random",
         init_samples: int = 50_000,
     ):
         super().__init__()
@@ -97,8 +99,8 @@ class NetVLADHead(nn.Module):
         its nearest and second-nearest centroid, so that on average a cell's nearest centroid gets 100 times the
         assignment of the second. A fixed alpha does not fit the features: an untrained backbone's cells crowd
         into a small cap of the sphere, where alpha = 10 assigns every cell almost uniformly to every cluster and
-        the residual sums of all clusters look alike (k-means centroids with alpha = 10 scored below random ones
-        in the baselines study)."""
+        the residual sums of all clusters look alike. (From scratch the measured alpha is large, about 1e4 for the
+        tiny backbone's panorama cells: a hard assignment; see the module doc.)"""
         import faiss
         import numpy as np
 

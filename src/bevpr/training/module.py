@@ -78,7 +78,9 @@ class PlaceRecognitionModule(L.LightningModule):
         batches = (self.trainer.strategy.batch_to_device(b) for b in itertools.islice(dm.train_dataloader(), 8))
         n = init_netvlad_from_batches(self.model, batches, head)
         head.set_centroids(self.trainer.strategy.broadcast(head.centroids.detach().cpu(), src=0))
-        log.info("netvlad: %d clusters from k-means of %d feature cells of training batches", head.clusters, n)
+        log.info(
+            "netvlad: %d clusters from k-means of %d feature cells of training batches, alpha %.4g", head.clusters, n, head.alpha
+        )
 
     # ----------------------------------------------------------------- forward
     def forward(self, batch: dict) -> dict:
