@@ -34,7 +34,12 @@ def test_archive_copies_trainings_evaluations_and_training_free_runs_without_che
     out = subprocess.run(["bash", str(SCRIPT), str(src), str(dst)], capture_output=True, text=True, check=True)
 
     assert out.stdout.strip().endswith("4 runs")
-    for run in ("deformable_rgb-abc/seed0", "deformable_rgb-abc/seed0/eval/rot2", "scan_context-def", "vanilla_rgb-xyz/seed0"):
+    for run in (
+        "deformable_rgb-abc/seed0",
+        "deformable_rgb-abc/seed0/eval/rot2",
+        "scan_context-def",
+        "vanilla_rgb-xyz/seed0",
+    ):
         assert (dst / run / "test_queries.csv").is_file(), run
         assert (dst / run / "config.yaml").read_text() == "seed: 0\n"
         assert not (dst / run / "checkpoints").exists(), f"{run}: checkpoints must stay out of the archive"

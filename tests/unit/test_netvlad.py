@@ -177,9 +177,9 @@ def test_training_sets_the_clusters_before_its_first_step_and_not_when_resuming(
     rank0 = F.normalize(torch.randn(16, cfg.encoder.out_channels), dim=1)
     seen: list[torch.Tensor] = []
 
-    def broadcast(x, src=0):
-        seen.append(x.clone())
-        return rank0
+    def broadcast(x, src=0):  # this rank sends its (centroids, alpha); rank 0's come back
+        seen.append(x[0].clone())
+        return rank0, 7.0
 
     def fit_start(ckpt_path):
         m = PlaceRecognitionModule(cfg)
@@ -193,7 +193,8 @@ def test_training_sets_the_clusters_before_its_first_step_and_not_when_resuming(
     before, head = fit_start(None)
     assert len(seen) == 1 and not torch.allclose(seen[0], before), "this rank's k-means moved the clusters"
     torch.testing.assert_close(head.centroids.detach(), rank0)  # then rank 0's clusters are the ones kept
-    torch.testing.assert_close(head.assign.bias.detach(), -head.alpha * rank0.square().sum(1))
+    assert head.alpha == 7.0  # rank 0's sharpness too, or the ranks' assignment convs would differ
+    torch.testing.assert_close(head.assign.bias.detach(), -7.0 * rank0.square().sum(1))
     before, head = fit_start("last.ckpt")
     assert len(seen) == 1 and torch.equal(head.centroids.detach(), before)
     cfg = compose_train(*over)  # the default, init=random: the random clusters stay

@@ -107,7 +107,9 @@ def test_evaluation_of_a_training_without_its_checkpoint_is_blocked_and_budgeted
     lines, left = budget_lines(items)
     assert left == pytest.approx(9.0)  # the training again (6) and its evaluation (3)
     assert "checkpoint missing: counted as trained again" in lines[0]
-    assert "| ev | 1 | 1 | 1 | 1 | 0 (0 min) | 0.1 | 0.1 |" in budget_markdown([study], tmp_path / "runs", renders=False)
+    assert "| ev | 1 | 1 | 1 | 1 | 0 (0 min) | 0.1 | 0.1 |" in budget_markdown(
+        [study], tmp_path / "runs", renders=False
+    )
     calls, out = [], []
     counts = run_all(items, execute=lambda argv, log: calls.append(argv) or 0, print_fn=out.append)
     assert counts["blocked"] == 1 and counts["ran"] == 0 and calls == []
@@ -253,7 +255,9 @@ def test_robustness_deploy_12ep_has_the_fault_sessions_of_robustness_deploy():
     """The 12-epoch study inherits its parent's fault rigs: the same evaluations, so the plots are comparable."""
     deploy, long = load_study("robustness_deploy"), load_study("robustness_deploy_12ep")
     assert set(long.arms) == {"vanilla_rgb_12ep", "deformable_rgb_12ep"}
-    assert {n: e.overrides for n, e in long.evaluations.items()} == {n: e.overrides for n, e in deploy.evaluations.items()}
+    assert {n: e.overrides for n, e in long.evaluations.items()} == {
+        n: e.overrides for n, e in deploy.evaluations.items()
+    }
     assert long.table == deploy.table and long.raw["fault_draws"]["units"] == deploy.raw["fault_draws"]["units"]
 
 

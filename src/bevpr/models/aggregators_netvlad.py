@@ -16,8 +16,9 @@ first training step :func:`init_netvlad_from_batches` runs the model on a few tr
 normalized cells with FAISS and sets the centroids, the assignment conv and its sharpness from them. Use k-means
 with a pretrained backbone. From scratch the features carry no structure yet: an untrained backbone's cells crowd
 into a tiny cap of the sphere, k-means centroids sit inside it, and the panorama NetVLAD trained from them scored
-below the random start in the baselines study (``experiments/results/baselines.md``). The sum runs over every cell, so on a polar BEV the
-descriptor is exactly invariant to a circular shift of the sectors (a yaw of the rig by whole sectors).
+below the random start in the baselines study (``experiments/results/baselines.md``).
+
+The sum runs over every cell, so on a polar BEV the descriptor is exactly invariant to a circular shift of the sectors (a yaw of the rig by whole sectors).
 Computed in fp32 with autocast off whatever the model's precision, like the other aggregators
 (:mod:`bevpr.models.precision`): descriptors leave the model in fp32.
 """
@@ -105,7 +106,9 @@ class NetVLADHead(nn.Module):
         import numpy as np
 
         if cells.ndim != 2 or cells.shape[1] != self.in_channels:
-            raise ValueError(f"NetVLADHead.init_from_features: expected (N, {self.in_channels}), got {tuple(cells.shape)}")
+            raise ValueError(
+                f"NetVLADHead.init_from_features: expected (N, {self.in_channels}), got {tuple(cells.shape)}"
+            )
         if cells.shape[0] < self.clusters:
             raise ValueError(
                 f"NetVLADHead.init_from_features: {cells.shape[0]} feature cells for {self.clusters} clusters"

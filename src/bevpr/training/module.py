@@ -64,7 +64,7 @@ class PlaceRecognitionModule(L.LightningModule):
 
     def on_fit_start(self) -> None:
         """NetVLAD's k-means cluster initialisation from training batches, before the first step (not when
-        resuming: the checkpoint holds the learned clusters). Under DDP rank 0's clusters are broadcast."""
+        resuming: the checkpoint holds the learned clusters). Under DDP rank 0's clusters and alpha are broadcast."""
         import itertools
 
         from bevpr.models.aggregators_netvlad import NetVLADHead, init_netvlad_from_batches
@@ -77,9 +77,11 @@ class PlaceRecognitionModule(L.LightningModule):
             raise ValueError("aggregator.init=kmeans needs the training's datamodule (or set aggregator.init=random)")
         batches = (self.trainer.strategy.batch_to_device(b) for b in itertools.islice(dm.train_dataloader(), 8))
         n = init_netvlad_from_batches(self.model, batches, head)
-        head.set_centroids(self.trainer.strategy.broadcast(head.centroids.detach().cpu(), src=0))
+        # every rank clustered its own batches: all take rank 0's centroids and sharpness
+        centroids, head.alpha = self.trainer.strategy.broadcast((head.centroids.detach().cpu(), head.alpha), src=0)
+        head.set_centroids(centroids)
         log.info(
-            "netvlad: %d clusters from k-means of %d feature cells of training batches, alpha %.4g", head.clusters, n, head.alpha
+            "netvlad: %d clusters from k-means of %d training feature cells, alpha %.4g", head.clusters, n, head.alpha
         )
 
     # ----------------------------------------------------------------- forward
