@@ -34,7 +34,7 @@ def budget_markdown(
         seen |= {it.run_dir for it in items}
         again = [it for it in retrainings(items) if it.run_dir not in retrained]  # checkpoint missing here
         retrained |= {it.run_dir for it in again}
-        todo = [it for it in new if run_status(it) != "done" and it not in again] + again
+        todo = [it for it in new if run_status(it) != "done"] + again  # again: done runs, so never in the first list
         mins = [(it, *estimate_minutes(it, measured)) for it in todo]
         units = [u for u in render_plan([it for it, *_ in mins]) if not u.cached and u.path not in seen_units]
         seen_units |= {u.path for u in units}
