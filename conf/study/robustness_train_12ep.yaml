@@ -16,7 +16,7 @@ arms:
   deformable_rgb_12ep: {train: [+experiment=table2_deformable_rgb, trainer.max_epochs=12], minutes: 22.4, cost: "measured (training_length seed 0, alone: 22.4 min)"}
   vanilla_rot2_12ep: {train: [+experiment=table2_vanilla_rgb, trainer.max_epochs=12, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 36, cost: "estimate (vanilla_rgb_12ep + its faulty query renders)"}
   deformable_rot2_12ep: {train: [+experiment=table2_deformable_rgb, trainer.max_epochs=12, data.world.sessions.query.faults.rot_sigma_deg=2.0], minutes: 24, cost: "estimate (deformable_rgb_12ep + its faulty query renders)"}
-  vanilla_sync50_12ep: {train: [+experiment=table2_vanilla_rgb, trainer.max_epochs=12, ++data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 24, cost: "estimate (vanilla_rot2_12ep on the AMD CPU of 2026-12-21: 23.2 / 24.0 min)"}
+  vanilla_sync50_12ep: {train: [+experiment=table2_vanilla_rgb, trainer.max_epochs=12, ++data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 24, cost: "estimate (vanilla_rot2_12ep on the AMD CPU of 2026-12-21: 23.2 / 24.0 / 22.4 min)"}
   deformable_sync50_12ep: {train: [+experiment=table2_deformable_rgb, trainer.max_epochs=12, ++data.world.sessions.query.faults.time_jitter_s=0.05], minutes: 20, cost: "estimate (deformable_rot2_12ep on the AMD CPU of 2026-12-21: 19.5 / 18.9 / 21.1 min)"}
 comparisons:
   - {a: deformable_rot2_12ep, b: vanilla_rot2_12ep, on: fault_d0:rot2deg,
