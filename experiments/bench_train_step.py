@@ -266,9 +266,12 @@ def main(argv=None) -> int:
         from torch.profiler import ProfilerActivity, profile
 
         for c in cases:
-            with profile(activities=[ProfilerActivity.CPU]) as prof:
+            with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
                 c.step()
             table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=40)
+            table += "\n\nby input shape:\n" + prof.key_averages(group_by_input_shape=True).table(
+                sort_by="self_cpu_time_total", row_limit=40
+            )
             atomic_write_text(args.profile / f"{c.name.replace('+', '_')}_{c.precision}.txt", table)
     ratios = {}
     for m in args.models:

@@ -38,7 +38,9 @@ class PolarConv2d(nn.Conv2d):
         B, C, R, S = x.shape
         O, _, kh, kw = self.weight.shape
         w = self.weight.to(x.dtype).permute(2, 3, 0, 1).reshape(kh * kw * O, C)
-        z = torch.matmul(w, x.reshape(B, C, R * S)).view(B, kh, kw, O, R, S)  # per-tap thin maps
+        # bmm with the weight broadcast, not matmul: matmul folds the batch into one GEMM whose weight gradient
+        # is X^T (C x B*R*S, a transposed copy of the wide input) @ G with 9 columns, 2x slower forward + backward
+        z = torch.bmm(w.expand(B, -1, -1), x.reshape(B, C, R * S)).view(B, kh, kw, O, R, S)  # per-tap thin maps
         out = (
             x.new_zeros(B, O, R, S) if self.bias is None else self.bias.to(x.dtype).view(1, O, 1, 1).repeat(B, 1, R, S)
         )

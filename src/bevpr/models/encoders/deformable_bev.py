@@ -30,7 +30,7 @@ from bevpr.models.encoders.common import (
     rebatch_visible,
     view_average_plan,
 )
-from bevpr.models.ops.deformable_attention import multi_scale_deformable_attention
+from bevpr.models.ops.deformable_attention import multi_scale_deformable_attention, value_table
 from bevpr.models.precision import as_fp32, fp32
 
 OFFSET_INITS = ("detr", "centred")
@@ -60,6 +60,7 @@ class _Views:
         self.flat_index = flat_index  # (BV, L) index into B * Q
         self.plan = plan  # view_average_plan: mean over the views that see >= 1 anchor
         self.feat_hw = feat_hw  # (h, w)
+        self.table = None  # inference: the value maps' embedding-bag table, built once for all layers
 
 
 class SpatialCrossAttention(nn.Module):
@@ -84,21 +85,38 @@ class SpatialCrossAttention(nn.Module):
         nn.init.xavier_uniform_(self.output_proj.weight)
         nn.init.zeros_(self.output_proj.bias)
 
+    def _ref_expansion(self, device, dtype) -> torch.Tensor:
+        """(N_h * 2, heads * N_h * P * 2) 0/1 matrix: row (a, k) holds 1 at every offset column of anchor a and
+        axis k, so ``ref @ E`` broadcasts each anchor's reference over heads and points as one small GEMM."""
+        H, A, P = self.heads, self.anchors, self.points
+        col = torch.arange(H * A * P * 2, device=device).view(H, A, P, 2)
+        row = (torch.arange(A, device=device)[:, None] * 2 + torch.arange(2, device=device))[None, :, None, :]
+        E = torch.zeros(A * 2, H * A * P * 2, device=device, dtype=dtype)
+        E[row.expand(H, A, P, 2).reshape(-1), col.reshape(-1)] = 1.0
+        return E
+
     def locations_and_weights(self, q_sel: torch.Tensor, views: _Views) -> tuple[torch.Tensor, torch.Tensor]:
         """Sampling locations (BV, L, heads, N_h * P, 2) in [0, 1] and normalized weights (BV, L, heads, N_h * P)."""
-        R, L, _ = q_sel.shape
+        R, L, C = q_sel.shape
         H, A, P = self.heads, self.anchors, self.points
         h, w = views.feat_hw
         with fp32(q_sel.device):  # sampling locations and the softmax in fp32 whatever the precision
-            q32 = as_fp32(q_sel)
-            offsets = self.sampling_offsets(q32).view(R, L, H, A, P, 2)
-            scale = offsets.new_tensor([1.0 / w, 1.0 / h])
-            # in place on the Linear outputs (their backward does not need them): fewer full-size temporaries
-            loc = offsets.mul_(scale).add_(views.ref[:, :, None, :, None, :])  # (R, L, H, A, P, 2)
-            logits = self.attention_weights(q32).view(R, L, H, A, P)
-            mask = views.anchor_valid[:, :, None, :, None].expand(R, L, 1, A, P)
-            logits = logits.masked_fill_(~mask, torch.finfo(logits.dtype).min)
-            weights = logits.view(R, L, H, A * P).softmax(-1) * mask.reshape(R, L, 1, A * P).to(logits.dtype)
+            q32 = as_fp32(q_sel).reshape(R * L, C)
+            # loc = ref + offsets / (w, h), with the pixel-to-unit scale folded into the Linear and the reference
+            # added by a K = 2 N_h GEMM: the broadcast add over heads and points was the slowest op of the
+            # layer at inference (a 6-d broadcast with a trailing dimension of 2)
+            lin = self.sampling_offsets
+            scale = q32.new_tensor([1.0 / w, 1.0 / h]).repeat(H * A * P)  # (H * A * P * 2,)
+            loc = torch.addmm(lin.bias * scale, q32, (lin.weight * scale[:, None]).t())
+            loc = loc.addmm_(views.ref.reshape(R * L, A * 2), self._ref_expansion(q32.device, q32.dtype))
+            logits = self.attention_weights(q32).view(R, L, H, A * P)
+            # softmax per head over the anchors x points the view sees: exp(x - max) * mask / sum, by hand, as
+            # torch's softmax over a last dimension of 8 is 3x slower than these few ops; the max is a constant
+            # shift (no gradient); a query that sees no anchor gets weights 0 (its sum is clamped)
+            mask = views.anchor_valid[:, :, None, :, None].expand(R, L, 1, A, P).reshape(R, L, 1, A * P)
+            logits = logits.masked_fill(~mask, torch.finfo(logits.dtype).min)
+            e = (logits - logits.detach().amax(-1, keepdim=True)).exp() * mask
+            weights = e / e.sum(-1, keepdim=True).clamp_min(torch.finfo(e.dtype).tiny)
         return loc.view(R, L, H, A * P, 2), weights
 
     def forward(self, query_pos: torch.Tensor, value: torch.Tensor, views: _Views) -> torch.Tensor:
@@ -107,7 +125,7 @@ class SpatialCrossAttention(nn.Module):
         q_sel = F.embedding(views.flat_index, query_pos.reshape(B * Q, C))  # (BV, L, C) gather
         loc, weights = self.locations_and_weights(q_sel, views)
         out = multi_scale_deformable_attention(
-            value, [views.feat_hw], loc.unsqueeze(3), weights.unsqueeze(3)
+            value, [views.feat_hw], loc.unsqueeze(3), weights.unsqueeze(3), table=views.table
         )  # (BV, L, C); exactly 0 on padding (all weights 0)
         slots = average_over_views(out.reshape(-1, C), views.plan).view(B, Q, C)
         return self.output_proj(slots)
@@ -310,6 +328,8 @@ class DeformableBEVEncoder(nn.Module):
         B = features.shape[0]
         views = self._views(batch, image_hw, tuple(features.shape[-2:]), features.dtype)
         value = self._value(features)
+        if not torch.is_grad_enabled():  # inference: every layer samples the same value maps
+            views.table = value_table(value, [views.feat_hw])
         query, pos = self.query_tables()
         query, pos = query.unsqueeze(0).expand(B, -1, -1), pos.unsqueeze(0)
         for layer in self.layers:

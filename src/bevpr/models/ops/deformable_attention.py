@@ -29,6 +29,8 @@ twice the grid_sample formulation's per-point sample tensor, else grid_sample; w
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F
 
@@ -67,6 +69,7 @@ def multi_scale_deformable_attention(
     spatial_shapes: torch.Tensor | list | tuple,
     sampling_locations: torch.Tensor,
     attention_weights: torch.Tensor,
+    table: ValueTable | None = None,
 ) -> torch.Tensor:
     """Multi-scale deformable attention core with mmcv semantics (see the module docstring).
 
@@ -76,6 +79,8 @@ def multi_scale_deformable_attention(
         spatial_shapes: (levels, 2) as (H_l, W_l); a long tensor or a list of pairs.
         sampling_locations: (bs, queries, heads, levels, points, 2) as (x, y) in [0, 1].
         attention_weights: (bs, queries, heads, levels, points), not normalized here.
+        table: optional :func:`value_table` of this ``value`` (inference only): layers that attend to the same
+            value maps build the padded table once instead of once per call; ignored when autograd records.
 
     Returns:
         (bs, queries, heads * C_h).
@@ -95,9 +100,43 @@ def multi_scale_deformable_attention(
         use_matmul = num_keys <= 2 * levels * points * ch
         impl = multi_scale_deformable_attention_matmul if use_matmul else multi_scale_deformable_attention_grid_sample
     else:
-        impl = multi_scale_deformable_attention_embedding_bag
+        with torch.autocast(value.device.type, enabled=False):
+            return multi_scale_deformable_attention_embedding_bag(
+                value, spatial_shapes, as_fp32(sampling_locations), as_fp32(attention_weights), table=table
+            )
     with torch.autocast(value.device.type, enabled=False):  # sampling in fp32 whatever the model's precision
         return impl(as_fp32(value), spatial_shapes, as_fp32(sampling_locations), as_fp32(attention_weights))
+
+
+class ValueTable(NamedTuple):
+    """The embedding-bag formulation's value maps: every level zero-padded by ``_PAD`` pixels on each side and
+    flattened, one row per (sample, head, padded pixel): row (b * heads + m) * keys_padded + start_l +
+    (y + PAD) * (W_l + 2 PAD) + (x + PAD). At least fp32 (bf16 / fp16 values are cast)."""
+
+    rows: torch.Tensor  # (bs * heads * keys_padded, C_h)
+    keys_padded: int
+    shapes: list[tuple[int, int]]
+    value_shape: tuple[int, int, int, int]  # (bs, keys, heads, C_h) of the value it was built from
+
+
+def value_table(value: torch.Tensor, spatial_shapes: torch.Tensor | list | tuple) -> ValueTable:
+    """Padded, flattened fp32 value maps for :func:`multi_scale_deformable_attention_embedding_bag`.
+
+    ``value`` (bs, sum_l H_l * W_l, heads, C_h). Written straight into its (bs, heads, pixel, C_h) layout, so the
+    copy runs along contiguous channels (a transposed copy of the padded maps was the slowest op of inference).
+    """
+    shapes = _shapes_as_list(spatial_shapes)
+    bs, num_keys, heads, ch = value.shape
+    if num_keys != sum(h * w for h, w in shapes):
+        raise ValueError(f"value has {num_keys} keys but spatial_shapes {shapes} sum to a different count")
+    sizes = [(h + 2 * _PAD) * (w + 2 * _PAD) for h, w in shapes]
+    table = value.new_zeros(bs, heads, sum(sizes), ch, dtype=torch.promote_types(value.dtype, torch.float32))
+    off = 0
+    for v_l, (h, w), size in zip(value.split([h * w for h, w in shapes], dim=1), shapes, sizes):
+        dst = table[:, :, off : off + size].view(bs, heads, h + 2 * _PAD, w + 2 * _PAD, ch)
+        dst[:, :, _PAD : _PAD + h, _PAD : _PAD + w] = v_l.view(bs, h, w, heads, ch).permute(0, 3, 1, 2, 4)
+        off += size
+    return ValueTable(table.view(-1, ch), sum(sizes), shapes, (bs, num_keys, heads, ch))
 
 
 def multi_scale_deformable_attention_embedding_bag(
@@ -105,6 +144,7 @@ def multi_scale_deformable_attention_embedding_bag(
     spatial_shapes: torch.Tensor | list | tuple,
     sampling_locations: torch.Tensor,
     attention_weights: torch.Tensor,
+    table: ValueTable | None = None,
 ) -> torch.Tensor:
     """Weighted sum of bilinear samples of multi-level value maps (mmcv semantics).
 
@@ -115,6 +155,7 @@ def multi_scale_deformable_attention_embedding_bag(
         sampling_locations: (bs, queries, heads, levels, points, 2) as (x, y) in [0, 1] ((0, 0) the
             top-left corner of the map, (1, 1) the bottom-right corner).
         attention_weights: (bs, queries, heads, levels, points), not normalized here.
+        table: :func:`value_table` of ``value``, if already built (then ``value`` is only checked against it).
 
     Returns:
         (bs, queries, heads * C_h): per head, the sum over levels and points of weight * bilinear
@@ -124,16 +165,13 @@ def multi_scale_deformable_attention_embedding_bag(
     shapes = _check(value, spatial_shapes, sampling_locations, attention_weights)
     bs, num_keys, heads, ch = value.shape
     _, nq, _, levels, points, _ = sampling_locations.shape
-    # Embedding table of the value maps, each zero-padded by PAD pixels on every side, so that every
-    # tap of a clamped location is a row of the table and taps outside the map read zeros (no masks).
-    # Row: (b * heads + m) * keys_padded + start_l + (y + PAD) * (W_l + 2 PAD) + (x + PAD).
-    padded = []
-    for v_l, (h, w) in zip(value.split([h * w for h, w in shapes], dim=1), shapes):
-        v_l = v_l.view(bs, h, w, heads, ch).permute(0, 3, 4, 1, 2)  # (bs, heads, ch, h, w)
-        padded.append(F.pad(v_l, (_PAD, _PAD, _PAD, _PAD)).flatten(3))  # (bs, heads, ch, hp * wp)
-    table = torch.cat(padded, dim=-1).transpose(-1, -2)  # (bs, heads, keys_padded, ch)
-    keys_padded = table.shape[2]
-    table = table.reshape(bs * heads * keys_padded, ch)
+    if table is None:
+        table = value_table(value, shapes)
+    elif table.value_shape != tuple(value.shape) or table.shapes != shapes:
+        raise ValueError(
+            f"value table of {table.value_shape} / {table.shapes} does not match value {tuple(value.shape)} / {shapes}"
+        )
+    keys_padded, table = table.keys_padded, table.rows
     per_query = bs * heads * levels * points
     if nq * per_query <= _CHUNK_POINTS or nq == 1:
         out = _embedding_bag_core(table, keys_padded, shapes, sampling_locations, attention_weights)
@@ -249,25 +287,30 @@ def multi_scale_deformable_attention_matmul(
     shapes = _check(value, spatial_shapes, sampling_locations, attention_weights)
     bs, num_keys, heads, ch = value.shape
     nq, levels, points = sampling_locations.shape[1], sampling_locations.shape[3], sampling_locations.shape[4]
-    hw = torch.tensor(shapes, device=value.device)  # (levels, 2) as (H, W)
-    wh = hw.flip(-1).to(sampling_locations.dtype)  # (levels, 2) as (W, H)
-    start = (torch.cumsum(hw[:, 0] * hw[:, 1], 0) - hw[:, 0] * hw[:, 1])[:, None]  # (levels, 1) first key
-    width = hw[:, 1:2]  # (levels, 1)
-    # (bs, heads, queries, levels, points, 2): the matrix rows are (sample, head, query)
-    pxy = (sampling_locations * wh[:, None, :] - 0.5).permute(0, 2, 1, 3, 4, 5)
-    xy0 = pxy.floor()
-    frac = pxy - xy0
-    xy0 = xy0.long()
-    tap = torch.tensor([[0, 0], [1, 0], [0, 1], [1, 1]], device=value.device)  # (4, 2) as (dx, dy)
-    xy = xy0.unsqueeze(-2) + tap  # (..., levels, points, 4, 2)
-    inside = ((xy >= 0) & (xy < hw.flip(-1)[:, None, None, :])).all(-1)  # (..., levels, points, 4)
-    xy = torch.minimum(xy.clamp(min=0), hw.flip(-1)[:, None, None, :] - 1)
-    key = start[:, :, None] + xy[..., 1] * width[:, :, None] + xy[..., 0]  # (..., levels, points, 4)
-    fx, fy = frac.unbind(-1)  # (..., levels, points)
-    wx = torch.stack([1.0 - fx, fx, 1.0 - fx, fx], -1)
-    wy = torch.stack([1.0 - fy, 1.0 - fy, fy, fy], -1)
-    attn = attention_weights.permute(0, 2, 1, 3, 4).unsqueeze(-1)  # (bs, heads, queries, levels, points, 1)
-    tap_weight = attn * wx * wy * inside
+    dt = sampling_locations.dtype
+    hw = torch.tensor(shapes, device=value.device, dtype=dt)  # (levels, 2) as (H, W), integral floats
+    H_l, W_l = hw[:, :1], hw[:, 1:]  # (levels, 1): broadcast over points
+    start = torch.cumsum(H_l * W_l, 0) - H_l * W_l  # (levels, 1) first key of each level
+    # Per axis, not per (tap, axis): the four taps' validity and clamped keys come from x0 / y0 alone, so the
+    # elementwise work runs on (..., levels, points) tensors instead of 8x larger (..., points, 4, 2) ones.
+    # Pixel indices stay in float (exact integers far beyond any key count) until the one cast of the keys.
+    # (bs, heads, queries, levels, points): the matrix rows are (sample, head, query)
+    loc = sampling_locations.permute(0, 2, 1, 3, 4, 5)
+    px = loc[..., 0] * W_l - 0.5  # align_corners=False: pixel centres at integers
+    py = loc[..., 1] * H_l - 0.5
+    x0, y0 = px.floor(), py.floor()
+    fx, fy = px - x0, py - y0
+    # zero padding: a tap outside the map gets weight 0 (its key is clamped to any valid one)
+    wx0 = (1.0 - fx) * ((x0 >= 0) & (x0 < W_l))
+    wx1 = fx * ((x0 >= -1) & (x0 < W_l - 1))
+    a = attention_weights.permute(0, 2, 1, 3, 4)  # (bs, heads, queries, levels, points)
+    ay0 = a * (1.0 - fy) * ((y0 >= 0) & (y0 < H_l))
+    ay1 = a * fy * ((y0 >= -1) & (y0 < H_l - 1))
+    tap_weight = torch.stack([ay0 * wx0, ay0 * wx1, ay1 * wx0, ay1 * wx1], -1)  # taps 00, 01, 10, 11
+    xc0, xc1 = torch.minimum(x0.clamp(min=0), W_l - 1), torch.minimum((x0 + 1).clamp(min=0), W_l - 1)
+    r0 = start + torch.minimum(y0.clamp(min=0), H_l - 1) * W_l
+    r1 = start + torch.minimum((y0 + 1).clamp(min=0), H_l - 1) * W_l
+    key = torch.stack([r0 + xc0, r0 + xc1, r1 + xc0, r1 + xc1], -1).long()  # (..., levels, points, 4)
     taps = levels * points * 4
     S = tap_weight.new_zeros(bs, heads, nq, num_keys).scatter_add_(
         -1, key.reshape(bs, heads, nq, taps), tap_weight.reshape(bs, heads, nq, taps)
