@@ -119,11 +119,13 @@ class SpatialCrossAttention(nn.Module):
             weights = e / e.sum(-1, keepdim=True).clamp_min(torch.finfo(e.dtype).tiny)
         return loc.view(R, L, H, A * P, 2), weights
 
-    def forward(self, query_pos: torch.Tensor, value: torch.Tensor, views: _Views) -> torch.Tensor:
-        """query_pos (B, Q, C) queries + positions; value (BV, h*w, heads, C/heads) -> (B, Q, C)."""
-        B, Q, C = query_pos.shape
-        q_sel = F.embedding(views.flat_index, query_pos.reshape(B * Q, C))  # (BV, L, C) gather
+    def forward(self, query: torch.Tensor, pos: torch.Tensor, value: torch.Tensor, views: _Views) -> torch.Tensor:
+        """query (B, Q, C), positions (1, Q, C); value (BV, h*w, heads, C/heads) -> (B, Q, C)."""
+        B, Q, C = query.shape
+        # gather, then add the positions: no (B, Q, C) query + pos tensor lives through the sampling
+        q_sel = F.embedding(views.flat_index, query.reshape(B * Q, C)) + F.embedding(views.index, pos.reshape(Q, C))
         loc, weights = self.locations_and_weights(q_sel, views)
+        del q_sel  # (BV, L, C): not needed past the offsets and weights (autograd keeps what it needs)
         out = multi_scale_deformable_attention(
             value, [views.feat_hw], loc.unsqueeze(3), weights.unsqueeze(3), table=views.table
         )  # (BV, L, C); exactly 0 on padding (all weights 0)
@@ -188,7 +190,7 @@ class DeformableBEVLayer(nn.Module):
     def forward(self, query, pos, value, views: _Views):
         if self.self_attn is not None:
             query = self.norm_sa(query + self.dropout(self.self_attn(query, query + pos)))
-        query = self.norm_ca(query + self.dropout(self.cross_attn(query + pos, value, views)))
+        query = self.norm_ca(query + self.dropout(self.cross_attn(query, pos, value, views)))
         return self.norm_ffn(query + self.dropout(self.ffn(query)))
 
 

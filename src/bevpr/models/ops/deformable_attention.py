@@ -37,7 +37,7 @@ import torch.nn.functional as F
 from bevpr.models.precision import as_fp32
 
 _PAD = 2  # zero border of the value maps in the embedding-bag formulation
-_CHUNK_POINTS = 1 << 17  # sampling points per embedding-bag call (bounds temporary memory, not results)
+_CHUNK_POINTS = 1 << 19  # sampling points per embedding-bag call (bounds temporary memory, not results)
 
 
 def _shapes_as_list(spatial_shapes: torch.Tensor | list | tuple) -> list[tuple[int, int]]:
@@ -190,39 +190,55 @@ def multi_scale_deformable_attention_embedding_bag(
 
 
 def _embedding_bag_core(table, keys_padded, shapes, sampling_locations, attention_weights) -> torch.Tensor:
-    """(bs * nq * heads, C_h) for one chunk of queries; ``table`` from the padded value maps."""
+    """(bs * nq * heads, C_h) for one chunk of queries; ``table`` from the padded value maps.
+
+    Per axis on (bs, nq, heads, levels, points) tensors, each temporary dropped as soon as it is used: at
+    inference the per-tap indices and weights are the largest tensors of the deformable encoder.
+    """
     bs, nq, heads, levels, points, _ = sampling_locations.shape
     idt = torch.int32 if table.shape[0] < 2**31 else torch.int64
     dev, dt = table.device, table.dtype
     hw = torch.tensor(shapes, device=dev)
     wp = hw[:, 1] + 2 * _PAD  # padded widths (levels,)
     sizes = (hw[:, 0] + 2 * _PAD) * wp
-    wh = hw.flip(-1).to(dt)[:, None, :]  # (levels, 1, 2) as (W, H)
-    # continuous pixel coordinates (align_corners=False): x * W - 0.5, clamped to [-1.5, W + 0.5]: a
-    # location beyond it has both taps outside the map (result and gradient 0), as after the clamp
-    pxy = torch.addcmul(torch.full_like(wh, -0.5), sampling_locations, wh)  # (bs, nq, heads, L, P, 2)
-    pxy = torch.minimum(pxy.clamp_(min=-1.5), wh + 0.5)
-    xy0 = pxy.floor()
-    frac = pxy - xy0
-    fx, fy = frac.unbind(-1)
+    H_l, W_l = hw[:, :1].to(dt), hw[:, 1:].to(dt)  # (levels, 1): broadcast over points
+
+    def split(coord: torch.Tensor, size: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # continuous pixel coordinate (align_corners=False): u * size - 0.5, clamped to [-1.5, size + 0.5]: a
+        # location beyond it has both taps outside the map (result and gradient 0), as after the clamp
+        p = torch.minimum((coord * size).sub_(0.5).clamp_(min=-1.5), size + 0.5)
+        p0 = p.floor()
+        return p0, p - p0
+
+    x0, fx = split(sampling_locations[..., 0], W_l)
+    y0, fy = split(sampling_locations[..., 1], H_l)
+    ay1 = attention_weights * fy
+    ay0 = attention_weights - ay1
+    del fy
     gx = 1.0 - fx
-    wy1 = attention_weights * fy
-    wy0 = attention_weights - wy1
-    weight = torch.stack([wy0 * gx, wy0 * fx, wy1 * gx, wy1 * fx], dim=-1)  # taps 00, 01, 10, 11
+    factors = ((ay0, gx), (ay0, fx), (ay1, gx), (ay1, fx))  # taps 00, 01, 10, 11
+    if torch.is_grad_enabled() and (sampling_locations.requires_grad or attention_weights.requires_grad):
+        weight = torch.stack([a * b for a, b in factors], dim=-1)
+    else:  # inference: the products written into the weight tensor, no four temporaries beside it
+        weight = ay0.new_empty((*ay0.shape, 4))
+        for k, (a, b) in enumerate(factors):
+            torch.mul(a, b, out=weight[..., k])
+        del a, b
+    del factors, ay0, ay1, gx, fx
     base = torch.arange(bs, device=dev)[:, None] * heads + torch.arange(heads, device=dev)  # (bs, heads)
     base = (base * keys_padded)[:, None, :, None, None]  # (bs, 1, heads, 1, 1)
     start = (torch.cumsum(sizes, 0) - sizes + _PAD * wp + _PAD)[:, None]  # (levels, 1): pixel (0, 0)
-    xy0 = xy0.to(idt)
-    corner = torch.addcmul(xy0[..., 0], xy0[..., 1], wp[:, None].to(idt)) + (start + base).to(idt)
+    corner = torch.addcmul(x0.to(idt), y0.to(idt), wp[:, None].to(idt)).add_((start + base).to(idt))
+    del x0, y0
     taps = torch.stack([torch.zeros_like(wp), torch.ones_like(wp), wp, wp + 1], -1)[:, None, :].to(idt)
     index = corner.unsqueeze(-1) + taps  # (bs, nq, heads, levels, points, 4)
-    out = F.embedding_bag(
+    del corner
+    return F.embedding_bag(
         index.view(bs * nq * heads, levels * points * 4),
         table,
         per_sample_weights=weight.view(bs * nq * heads, levels * points * 4),
         mode="sum",
     )
-    return out
 
 
 def multi_scale_deformable_attention_grid_sample(
