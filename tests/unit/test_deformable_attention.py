@@ -193,3 +193,19 @@ def test_dispatch_inside_bf16_autocast_equals_reference_loop(grad):
     assert out.dtype == torch.float32
     slow = _reference(value.detach().double(), SHAPES, loc.double(), weights.double())
     torch.testing.assert_close(out.double(), slow, rtol=1e-6, atol=1e-6)
+
+
+def test_prepared_value_table_gives_the_same_samples_and_is_checked(monkeypatch):
+    """Layers that share value maps pass one value_table (inference); chunks of queries change nothing."""
+    from bevpr.models.ops import deformable_attention as msda_mod
+
+    value, loc, weights = _inputs(seed=7, nq=5)
+    slow = _reference(value, SHAPES, loc, weights)
+    table = msda_mod.value_table(value, SHAPES)
+    with torch.no_grad():
+        torch.testing.assert_close(multi_scale_deformable_attention(value, SHAPES, loc, weights, table=table), slow)
+        monkeypatch.setattr(msda_mod, "_CHUNK_POINTS", 8)  # 2 x 2 x 2 x 2 = 16 points a query: one query a chunk
+        torch.testing.assert_close(multi_scale_deformable_attention(value, SHAPES, loc, weights, table=table), slow)
+        other = msda_mod.value_table(value[:1], SHAPES)
+        with pytest.raises(ValueError, match="does not match value"):
+            multi_scale_deformable_attention(value, SHAPES, loc, weights, table=other)

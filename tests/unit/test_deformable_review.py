@@ -125,3 +125,32 @@ def test_bad_deformable_knobs_name_the_config_key():
         DeformableBEVEncoder(**COMMON, query_sharing="ring")
     with pytest.raises(ValueError, match=r"encoder.offset_init: expected one of \('detr', 'centred'\)"):
         DeformableBEVEncoder(**COMMON, offset_init="zero")
+
+
+def test_locations_and_weights_equal_the_direct_formulas(rig):
+    """loc = ref + offsets / (w, h) and a masked softmax per head: the folded GEMMs and the hand-written softmax
+    equal the textbook computation (random projections), and a slot that sees no anchor gets weights 0."""
+    batch, feats = rig
+    torch.manual_seed(2)
+    enc = DeformableBEVEncoder(**COMMON, num_anchors=4, num_points=2).double()
+    ca = enc.layers[0].cross_attn
+    with torch.no_grad():
+        for lin in (ca.sampling_offsets, ca.attention_weights):
+            lin.weight.normal_(std=0.5)
+            lin.bias.normal_()
+        views = enc._views(batch, (H, W), tuple(feats.shape[-2:]), torch.float64)
+        views.anchor_valid[0, 0] = False  # one slot that sees nothing
+        q_sel = (enc.query + enc.pos)[views.index]
+        loc, w = ca.locations_and_weights(q_sel, views)
+        R, L = views.index.shape
+        A, P, heads = 4, 2, ca.heads
+        h, wd = views.feat_hw
+        off = ca.sampling_offsets(q_sel).view(R, L, heads, A, P, 2) / torch.tensor([wd, h], dtype=torch.float64)
+        loc_ref = views.ref[:, :, None, :, None, :].double() + off
+        logits = ca.attention_weights(q_sel).view(R, L, heads, A, P)
+        mask = views.anchor_valid[:, :, None, :, None].expand_as(logits)
+        w_ref = torch.softmax(logits.masked_fill(~mask, float("-inf")).view(R, L, heads, A * P), -1)
+        w_ref = torch.nan_to_num(w_ref, nan=0.0)  # all -inf (the blind slot): 0
+    torch.testing.assert_close(loc, loc_ref.view(R, L, heads, A * P, 2))
+    torch.testing.assert_close(w, w_ref)
+    assert float(w[0, 0].abs().max()) == 0.0
