@@ -48,7 +48,7 @@ from bevpr.models.aggregators import DFTHead
 from bevpr.models.backbones import ImageBackbone
 from bevpr.models.encoders.deformable_bev import DeformableBEVEncoder
 from bevpr.models.encoders.vanilla_bev import VanillaBEVEncoder
-from bevpr.models.precision import autocast, resolve_precision
+from bevpr.models.precision import autocast, cpu_bf16_path, cpu_model, resolve_precision
 
 ROOT = Path(__file__).resolve().parents[1]
 R_FRONT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera looking along body +x
@@ -360,7 +360,12 @@ def main(argv=None) -> int:
     warmup = args.warmup if args.warmup is not None else 1
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 5)
     torch.manual_seed(0)
+    from bench_train_step import git_commit
+
     report = {
+        "command": " ".join(["python experiments/bench_bev.py", *(argv if argv is not None else sys.argv[1:])]),
+        "commit": git_commit(),  # of the bevpr package imported (PYTHONPATH may point at another tree)
+        "cpu": f"{cpu_model()} ({cpu_bf16_path()[1]})",
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "torch": torch.__version__, "threads": torch.get_num_threads(),
                     "load_average_start": list(os.getloadavg()),

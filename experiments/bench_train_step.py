@@ -211,8 +211,15 @@ def load_average() -> list[float]:
 
 
 def git_commit() -> str:
+    """Commit of the bevpr package this process imported (``PYTHONPATH=<other tree>/src`` benchmarks another
+    tree's code with this script), "+dirty" when its tracked files differ from it."""
+    import bevpr
+
+    where = Path(bevpr.__file__).resolve().parent
     try:
-        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True).strip()
+        commit = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], cwd=where, text=True).strip()
+        dirty = subprocess.check_output(["git", "status", "--porcelain", "--untracked-files=no"], cwd=where, text=True)
+        return commit + ("+dirty" if dirty.strip() else "")
     except Exception:  # pragma: no cover
         return "unknown"
 

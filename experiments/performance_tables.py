@@ -5,7 +5,9 @@ Each table sits between ``<!-- perf: NAME -->`` and ``<!-- /perf -->``; NAME is 
 (experiments/results/bench_bev_precision.json), ``backbone_budget``
 (experiments/results/backbone_budget.summary.json), ``precision_agreement``
 (experiments/results/precision_agreement.json), ``cpu_allocator`` (experiments/results/cpu_allocator.json and
-cpu_allocator_train.json). A missing results file renders as a line saying so.
+cpu_allocator_train.json), ``train_step_round3`` (train_step_round3_{before,after}.json), ``bench_bev_round3``
+(bench_bev_round3_{before,after}.json), ``make_train_ab`` (make_train_ab.json). A missing results file renders as a
+line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
 """
@@ -35,9 +37,9 @@ def _ms(v) -> str:
     return "" if v is None else f"{1e3 * v:.0f}"
 
 
-def train_step() -> str:
+def train_step(labels: tuple[str, str] = ("before", "after")) -> str:
     lines = []
-    for label in ("before", "after"):
+    for label in labels:
         doc = _load(f"train_step_{label}.json")
         if doc is None:
             lines.append(f"(no experiments/results/train_step_{label}.json)\n")
@@ -62,10 +64,11 @@ def train_step() -> str:
         for mname, rr in doc.get("ratios", {}).items():
             lines.append(f"\n{label}, {mname}: " + ", ".join(f"{k} = {v:.2f}" for k, v in rr.items()))
         lines.append("")
-    b, a = _load("train_step_before.json"), _load("train_step_after.json")
+    b, a = _load(f"train_step_{labels[0]}.json"), _load(f"train_step_{labels[1]}.json")
     if a and b:
         lines.append(
-            "after / before (CPU time of the manual step, same model and precision; two separate processes at different load averages, not interleaved: indicative only):\n"
+            f"{labels[1]} / {labels[0]} (CPU time of the manual step, same model and precision; two separate processes "
+            "at different load averages, not interleaved: indicative only):\n"
         )
         for key in a["results"]:
             if key in b["results"]:
@@ -79,12 +82,13 @@ def train_step() -> str:
     return "\n".join(lines) + "\n"
 
 
-def bench_bev() -> str:
-    doc = _load("bench_bev_precision.json")
+def bench_bev(name: str = "bench_bev_precision.json") -> str:
+    doc = _load(name)
     if doc is None:
-        return "(no experiments/results/bench_bev_precision.json)\n"
+        return f"(no experiments/results/{name})\n"
     m = doc["machine"]
-    out = [f"default precision on this machine: {m.get('default_precision')} ({m.get('why', '')}); {m['threads']} "
+    head = [f"`{doc['command']}`, commit {doc['commit']}, CPU {doc['cpu']}: "] if "command" in doc else []
+    out = [*head, f"default precision on this machine: {m.get('default_precision')} ({m.get('why', '')}); {m['threads']} "
            f"threads; load average at start {m['load_average_start'][0]:.1f}"
            + (f", at end {m['load_average_end'][0]:.1f}" if "load_average_end" in m else " (run stopped after the settings shown)")
            + "\n",
@@ -196,8 +200,34 @@ def cpu_allocator() -> str:
     return "\n".join(out)
 
 
+def make_train_ab() -> str:
+    doc = _load("make_train_ab.json")
+    if doc is None:
+        return "(no experiments/results/make_train_ab.json)\n"
+    m, c = doc["machine"], doc["commits"]
+    out = [f"`python experiments/{doc['command']}`: baseline {c['baseline']}, this tree {c['this']}; CPU {m['cpu']}, "
+           f"{m['cores']} cores, load average {m['load_average_start'][0]:.1f} -> {m['load_average_end'][0]:.1f}; "
+           "children in the order run:\n",
+           "| pair | side | commit | wall s | start-up s | fit s | test s | user CPU s | system CPU s | peak RSS MB | test R@1 |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in doc["children"]:
+        r1 = ", ".join(r.get("test_R@1", {}).values())
+        out.append(f"| {r['pair']} | {r['side']} | {c[r['side']]} | {r['wall_s']:.1f} | {r.get('startup_s', 0):.1f} | "
+                   f"{r.get('fit_s', 0):.1f} | {r.get('test_s', 0):.1f} | {r['user_s']:.0f} | {r['system_s']:.0f} | "
+                   f"{r['peak_rss_mb']:,.0f} | {r1} |")  # fmt: skip
+    if "median_wall_s" in doc:
+        w = doc["median_wall_s"]
+        out.append(f"\nMedian wall: baseline {w['baseline']:.1f} s ({w['baseline'] / 60:.0f} min {w['baseline'] % 60:.0f} s), "
+                   f"this tree {w['this']:.1f} s ({w['this'] / 60:.0f} min {w['this'] % 60:.0f} s); "
+                   f"this / baseline = {doc['this_over_baseline_wall']:.2f}.")  # fmt: skip
+    return "\n".join(out) + "\n"
+
+
 RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": backbone_budget,
-          "precision_agreement": precision_agreement, "cpu_allocator": cpu_allocator}  # fmt: skip
+          "precision_agreement": precision_agreement, "cpu_allocator": cpu_allocator,
+          "train_step_round3": lambda: train_step(("round3_before", "round3_after")),
+          "bench_bev_round3": lambda: bench_bev("bench_bev_round3_before.json") + "\n" + bench_bev("bench_bev_round3_after.json"),
+          "make_train_ab": make_train_ab}  # fmt: skip
 
 
 def main(argv=None) -> int:
