@@ -200,6 +200,10 @@ def cpu_allocator() -> str:
     return "\n".join(out)
 
 
+def _min_s(seconds: float) -> str:
+    return f"{int(seconds // 60)} min {round(seconds % 60):.0f} s"
+
+
 def make_train_ab() -> str:
     doc = _load("make_train_ab.json")
     if doc is None:
@@ -217,9 +221,8 @@ def make_train_ab() -> str:
                    f"{r['peak_rss_mb']:,.0f} | {r1} |")  # fmt: skip
     if "median_wall_s" in doc:
         w = doc["median_wall_s"]
-        out.append(f"\nMedian wall: baseline {w['baseline']:.1f} s ({w['baseline'] / 60:.0f} min {w['baseline'] % 60:.0f} s), "
-                   f"this tree {w['this']:.1f} s ({w['this'] / 60:.0f} min {w['this'] % 60:.0f} s); "
-                   f"this / baseline = {doc['this_over_baseline_wall']:.2f}.")  # fmt: skip
+        out.append(f"\nMedian wall: baseline {w['baseline']:.1f} s ({_min_s(w['baseline'])}), this tree {w['this']:.1f} s "
+                   f"({_min_s(w['this'])}); this / baseline = {doc['this_over_baseline_wall']:.2f}.")  # fmt: skip
     return "\n".join(out) + "\n"
 
 
