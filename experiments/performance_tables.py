@@ -6,7 +6,7 @@ Each table sits between ``<!-- perf: NAME -->`` and ``<!-- /perf -->``; NAME is 
 (experiments/results/backbone_budget.summary.json), ``precision_agreement``
 (experiments/results/precision_agreement.json), ``cpu_allocator`` (experiments/results/cpu_allocator.json and
 cpu_allocator_train.json), ``train_step_round3`` (train_step_round3_{before,after}.json), ``bench_bev_round3``
-(bench_bev_round3_{before,after}.json), ``make_train_ab`` (make_train_ab.json). A missing results file renders as a
+(bench_bev_round3_{before,after}.json), ``make_train_ab`` (make_train_ab.json and make_train_ab_seed*.json). A missing results file renders as a
 line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import statistics
 import sys
 from pathlib import Path
 
@@ -204,10 +205,7 @@ def _min_s(seconds: float) -> str:
     return f"{int(seconds // 60)} min {round(seconds % 60):.0f} s"
 
 
-def make_train_ab() -> str:
-    doc = _load("make_train_ab.json")
-    if doc is None:
-        return "(no experiments/results/make_train_ab.json)\n"
+def _make_train_file(doc: dict) -> list[str]:
     m, c = doc["machine"], doc["commits"]
     out = [f"`python experiments/{doc['command']}`: baseline {c['baseline']}, this tree {c['this']}; CPU {m['cpu']}, "
            f"{m['cores']} cores, load average {m['load_average_start'][0]:.1f} -> {m['load_average_end'][0]:.1f}; "
@@ -219,10 +217,29 @@ def make_train_ab() -> str:
         out.append(f"| {r['pair']} | {r['side']} | {c[r['side']]} | {r['wall_s']:.1f} | {r.get('startup_s', 0):.1f} | "
                    f"{r.get('fit_s', 0):.1f} | {r.get('test_s', 0):.1f} | {r['user_s']:.0f} | {r['system_s']:.0f} | "
                    f"{r['peak_rss_mb']:,.0f} | {r1} |")  # fmt: skip
-    if "median_wall_s" in doc:
-        w = doc["median_wall_s"]
-        out.append(f"\nMedian wall: baseline {w['baseline']:.1f} s ({_min_s(w['baseline'])}), this tree {w['this']:.1f} s "
-                   f"({_min_s(w['this'])}); this / baseline = {doc['this_over_baseline_wall']:.2f}.")  # fmt: skip
+    return out
+
+
+def make_train_ab() -> str:
+    """make_train_ab.json (seed 0) and make_train_ab_seed*.json: per file its children, then every pair's ratio."""
+    names = ["make_train_ab.json"] + sorted(p.name for p in RES.glob("make_train_ab_seed*.json"))
+    docs = [(n, d) for n in names if (d := _load(n)) is not None]
+    if not docs:
+        return "(no experiments/results/make_train_ab.json)\n"
+    out, ratios, walls = [], [], {"baseline": [], "this": []}
+    for name, doc in docs:
+        out += [f"`{name}`:", "", *_make_train_file(doc), ""]
+        for k in sorted({r["pair"] for r in doc["children"]}):
+            side = {r["side"]: r["wall_s"] for r in doc["children"] if r["pair"] == k}
+            if len(side) == 2:
+                ratios.append(side["this"] / side["baseline"])
+                for sd in walls:
+                    walls[sd].append(side[sd])
+    if ratios:
+        out.append(f"Over all {len(ratios)} pairs: this / baseline wall per pair "
+                   + ", ".join(f"{r:.2f}" for r in ratios) + f" (median {statistics.median(ratios):.2f}); median wall "
+                   f"baseline {statistics.median(walls['baseline']):.1f} s ({_min_s(statistics.median(walls['baseline']))}), "
+                   f"this tree {statistics.median(walls['this']):.1f} s ({_min_s(statistics.median(walls['this']))}).")  # fmt: skip
     return "\n".join(out) + "\n"
 
 
