@@ -62,9 +62,10 @@ def test_reuse_removes_the_page_faults_of_reallocated_large_tensors():
 def test_release_for_inference_maps_large_blocks_again():
     """After ``release_for_inference`` large temporaries are fresh mmaps again (they fault in as with glibc's
     defaults), so inference after a training no longer grows the training's heap."""
-    released = _faults("reuse+release")
-    pages = 7 * (39321600 // 4096)
-    assert released["faults"] >= pages, released
+    released, system, reuse = _faults("reuse+release"), _faults("system"), _faults("reuse")
+    # closer to glibc's defaults than to the reusing heap: compared with both, measured in this environment,
+    # not with an absolute page count (a round's count varies with the kernel's state, e.g. huge pages)
+    assert released["faults"] > (system["faults"] + reuse["faults"]) / 2, (released, system, reuse)
     assert "heap trimmed" in released["msg"]
 
 
