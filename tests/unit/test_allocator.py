@@ -58,14 +58,47 @@ def test_reuse_removes_the_page_faults_of_reallocated_large_tensors():
     assert "glibc keeps freed blocks" in reuse["msg"]
 
 
+# glibc's own accounting (mallinfo2: bytes in mmapped blocks) of a fresh 256 MB tensor, larger than any free chunk
+# the probe's heap holds: the heap serves it under reuse (threshold 1 GiB), a new mmap serves it after release
+_MMAP_PROBE = textwrap.dedent(
+    """
+    import ctypes, json, sys, torch
+    from bevpr.allocator import configure_cpu_allocator, release_for_inference
+
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(n, ctypes.c_size_t) for n in
+                    ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
+                     "keepcost")]
+
+    libc = ctypes.CDLL("libc.so.6")
+    libc.mallinfo2.restype = MallInfo2
+    msg = configure_cpu_allocator("reuse")
+    x = torch.randn(16, 128, 40, 120)
+    for _ in range(3):  # a training's worth of large temporaries first
+        (x * 2.0).sum()
+    if sys.argv[1] == "release":
+        msg = release_for_inference()
+    before = libc.mallinfo2().hblkhd
+    big = torch.empty(64 * 2**20)  # 256 MB
+    print(json.dumps({"mmapped_bytes": libc.mallinfo2().hblkhd - before, "msg": msg}))
+    """
+)
+
+
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt thresholds are glibc's")
 def test_release_for_inference_maps_large_blocks_again():
-    """After ``release_for_inference`` large temporaries are fresh mmaps again (they fault in as with glibc's
-    defaults), so inference after a training no longer grows the training's heap."""
-    released, system, reuse = _faults("reuse+release"), _faults("system"), _faults("reuse")
-    # closer to glibc's defaults than to the reusing heap: compared with both, measured in this environment,
-    # not with an absolute page count (a round's count varies with the kernel's state, e.g. huge pages)
-    assert released["faults"] > (system["faults"] + reuse["faults"]) / 2, (released, system, reuse)
+    """After ``release_for_inference`` a large new block is a fresh mmap again (returned to the system when freed),
+    not heap growth, so inference after a training no longer grows the training's heap. Checked with glibc's
+    accounting of mmapped bytes, not page-fault counts (those vary with the kernel's state)."""
+
+    def probe(mode: str) -> dict:
+        out = subprocess.run([sys.executable, "-c", _MMAP_PROBE, mode], capture_output=True, text=True, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    size = 64 * 2**20 * 4
+    released, reuse = probe("release"), probe("reuse")
+    assert released["mmapped_bytes"] >= size, released
+    assert reuse["mmapped_bytes"] < size, reuse
     assert "heap trimmed" in released["msg"]
 
 
