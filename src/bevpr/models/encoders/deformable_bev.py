@@ -49,6 +49,16 @@ def _direction_bias(heads: int, groups: int, points: int, first: int = 1) -> tor
     return bias.expand(heads, groups, points, 2).reshape(-1).float()
 
 
+def _ref_expansion(heads: int, anchors: int, points: int) -> torch.Tensor:
+    """(N_h * 2, heads * N_h * P * 2) 0/1 matrix: row (a, k) holds 1 at every offset column of anchor a and axis k,
+    so ``ref @ E`` broadcasts each anchor's reference over heads and points as one small GEMM."""
+    col = torch.arange(heads * anchors * points * 2).view(heads, anchors, points, 2)
+    row = (torch.arange(anchors)[:, None] * 2 + torch.arange(2))[None, :, None, :]
+    E = torch.zeros(anchors * 2, heads * anchors * points * 2)
+    E[row.expand(heads, anchors, points, 2).reshape(-1), col.reshape(-1)] = 1.0
+    return E
+
+
 class _Views:
     """Per-forward geometry shared by all layers: which queries each view sees and where."""
 
@@ -84,16 +94,8 @@ class SpatialCrossAttention(nn.Module):
         nn.init.zeros_(self.attention_weights.bias)
         nn.init.xavier_uniform_(self.output_proj.weight)
         nn.init.zeros_(self.output_proj.bias)
-
-    def _ref_expansion(self, device, dtype) -> torch.Tensor:
-        """(N_h * 2, heads * N_h * P * 2) 0/1 matrix: row (a, k) holds 1 at every offset column of anchor a and
-        axis k, so ``ref @ E`` broadcasts each anchor's reference over heads and points as one small GEMM."""
-        H, A, P = self.heads, self.anchors, self.points
-        col = torch.arange(H * A * P * 2, device=device).view(H, A, P, 2)
-        row = (torch.arange(A, device=device)[:, None] * 2 + torch.arange(2, device=device))[None, :, None, :]
-        E = torch.zeros(A * 2, H * A * P * 2, device=device, dtype=dtype)
-        E[row.expand(H, A, P, 2).reshape(-1), col.reshape(-1)] = 1.0
-        return E
+        # fixed by the layer's shape: built once, moved with the module, not saved
+        self.register_buffer("ref_expansion", _ref_expansion(num_heads, num_anchors, num_points), persistent=False)
 
     def locations_and_weights(self, q_sel: torch.Tensor, views: _Views) -> tuple[torch.Tensor, torch.Tensor]:
         """Sampling locations (BV, L, heads, N_h * P, 2) in [0, 1] and normalized weights (BV, L, heads, N_h * P)."""
@@ -108,7 +110,7 @@ class SpatialCrossAttention(nn.Module):
             lin = self.sampling_offsets
             scale = q32.new_tensor([1.0 / w, 1.0 / h]).repeat(H * A * P)  # (H * A * P * 2,)
             loc = torch.addmm(lin.bias * scale, q32, (lin.weight * scale[:, None]).t())
-            loc = loc.addmm_(views.ref.reshape(R * L, A * 2), self._ref_expansion(q32.device, q32.dtype))
+            loc = loc.addmm_(views.ref.reshape(R * L, A * 2).to(loc.dtype), self.ref_expansion.to(loc.dtype))
             logits = self.attention_weights(q32).view(R, L, H, A * P)
             # softmax per head over the anchors x points the view sees: exp(x - max) * mask / sum, by hand, as
             # torch's softmax over a last dimension of 8 is 3x slower than these few ops; the max is a constant

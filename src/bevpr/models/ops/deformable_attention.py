@@ -99,13 +99,11 @@ def multi_scale_deformable_attention(
         levels, points = sampling_locations.shape[3:5]
         use_matmul = num_keys <= 2 * levels * points * ch
         impl = multi_scale_deformable_attention_matmul if use_matmul else multi_scale_deformable_attention_grid_sample
-    else:
-        with torch.autocast(value.device.type, enabled=False):
-            return multi_scale_deformable_attention_embedding_bag(
-                value, spatial_shapes, as_fp32(sampling_locations), as_fp32(attention_weights), table=table
-            )
+        value, extra = as_fp32(value), {}
+    else:  # the embedding bag casts the value while building its table (or takes the prepared one)
+        impl, extra = multi_scale_deformable_attention_embedding_bag, {"table": table}
     with torch.autocast(value.device.type, enabled=False):  # sampling in fp32 whatever the model's precision
-        return impl(as_fp32(value), spatial_shapes, as_fp32(sampling_locations), as_fp32(attention_weights))
+        return impl(value, spatial_shapes, as_fp32(sampling_locations), as_fp32(attention_weights), **extra)
 
 
 class ValueTable(NamedTuple):
