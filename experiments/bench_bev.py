@@ -18,7 +18,8 @@ rebatching (the issue's naive measurement). ``map`` times map building with the 
 (tiny backbone, batches of 32 places): places per second. Every stage is timed in each of
 ``--precisions`` (default fp32 and bf16-mixed, autocast as the model's ``precision`` does), all
 interleaved in one process; the deformable/vanilla ratios and the peak memory use the precision that
-``precision=auto`` picks on this machine. Ratios are computed from numbers of the same run. The
+``precision=auto`` picks on this machine. Ratios are computed from numbers of the same run; a GEMM speed
+probe at the start and at the end (``bevpr.speed_probe``) records the CPU's state. The
 whole training step per encoder is benchmarked by ``experiments/bench_train_step.py``.
 
 Usage: python experiments/bench_bev.py [--quick] [--settings nclt synthetic map train_batch]
@@ -49,6 +50,7 @@ from bevpr.models.backbones import ImageBackbone
 from bevpr.models.encoders.deformable_bev import DeformableBEVEncoder
 from bevpr.models.encoders.vanilla_bev import VanillaBEVEncoder
 from bevpr.models.precision import autocast, cpu_bf16_path, cpu_model, resolve_precision
+from bevpr.speed_probe import describe, speed_probe
 
 ROOT = Path(__file__).resolve().parents[1]
 R_FRONT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera looking along body +x
@@ -368,7 +370,7 @@ def main(argv=None) -> int:
         "cpu": f"{cpu_model()} ({cpu_bf16_path()[1]})",
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "torch": torch.__version__, "threads": torch.get_num_threads(),
-                    "load_average_start": list(os.getloadavg()),
+                    "load_average_start": list(os.getloadavg()), "speed_probe": {"start": speed_probe()},
                     "default_precision": DEFAULT_PRECISION, "why": resolve_precision("auto", "cpu")[1]},
         "method": {"latency": f"median of {repeats} interleaved runs after {warmup} warm-up, inference_mode; "
                               "wall clock (cpu_s: process CPU time)",
@@ -403,6 +405,7 @@ def main(argv=None) -> int:
             }  # fmt: skip
     report["targets"] = targets
     report["machine"]["load_average_end"] = list(os.getloadavg())
+    report["machine"]["speed_probe"]["end"] = speed_probe()
     report["profiles"] = {}
     if not args.no_profile:
         for name, t in targets.items():
@@ -428,6 +431,9 @@ def main(argv=None) -> int:
 def print_table(report: dict) -> None:
     print(f"\nthreads={report['machine']['threads']}  torch={report['machine']['torch']}")
     print(f"load average {report['machine']['load_average_start']} -> {report['machine'].get('load_average_end')}")
+    probe = report["machine"].get("speed_probe", {})
+    if "end" in probe:
+        print(f"GEMM speed probe: start {describe(probe['start'])}; end {describe(probe['end'])}")
     hdr = f"{'setting':<10} {'encoder':<22} {'features ms':>11} {'BEV ms':>9} {'aggr ms':>8} {'total ms':>9} "
     print(hdr + f"{'BEV %':>6} {'BEV peak MB':>11} {'total peak MB':>13}")
     for name, s in report["settings"].items():

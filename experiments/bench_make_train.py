@@ -5,6 +5,8 @@ from a git worktree of ``--baseline`` and once from this tree, in alternating or
 baseline when k is even), so a slow spell of a shared machine hits both sides alike. Per child: wall seconds,
 user and system CPU seconds and peak resident memory (``resource.getrusage`` of the finished child), the
 phases read from its ``train.log`` (start-up until the first log line, fit, test), and its test R@1.
+Before and after each child, a GEMM speed probe (``bevpr.speed_probe``: fp32 and bf16 GFLOP/s of the CPU then)
+records the machine's state, which on a shared machine drifts within a session.
 Results are written after every child (a stopped run keeps what finished; ``--resume`` skips those).
 
 Usage: python experiments/bench_make_train.py --baseline 8e7efa7 [--pairs 1] [--out FILE] [--resume]
@@ -26,6 +28,7 @@ from pathlib import Path
 
 from bevpr.data.files import atomic_write_text
 from bevpr.models.precision import cpu_model
+from bevpr.speed_probe import speed_probe
 
 ROOT = Path(__file__).resolve().parents[1]
 STAMP = re.compile(r"^\[(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3})\]")
@@ -99,6 +102,7 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=Path, default=ROOT / "outputs" / "bench_make_train" / "runs")
     p.add_argument("--out", type=Path, default=ROOT / "outputs" / "bench_make_train.json")
     p.add_argument("--resume", action="store_true", help="keep the children already in --out")
+    p.add_argument("--no-probe", dest="probe", action="store_false", help="skip the GEMM speed probes (1 s each)")
     p.add_argument("extra", nargs="*", help="train overrides for both sides")
     args = p.parse_args(argv)
     base = worktree(args.baseline, args.worktree.resolve())
@@ -117,7 +121,10 @@ def main(argv=None) -> int:
                 continue
             tree = base if side == "baseline" else ROOT
             print(f"pair {k}: {side} ({commits[side]}) ...", flush=True)
+            probe = speed_probe() if args.probe else None
             row = run_child(tree, (args.runs / f"pair{k}_{side}").resolve(), args.extra)
+            if probe:
+                row["speed_probe"] = {"before": probe, "after": speed_probe()}
             doc["children"].append({"pair": k, "side": side, **row})
             print(f"  wall {row['wall_s']:.1f} s", flush=True)
             doc["machine"]["load_average_end"] = list(os.getloadavg())

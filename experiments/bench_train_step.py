@@ -47,6 +47,7 @@ from omegaconf import OmegaConf
 from bevpr.allocator import apply_from_config
 from bevpr.data.files import atomic_write_text
 from bevpr.models.precision import cpu_bf16_path, cpu_model
+from bevpr.speed_probe import describe, speed_probe
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {  # name -> train overrides
@@ -236,7 +237,7 @@ def main(argv=None) -> int:
     p.add_argument("--label", default="", help="free text stored with the results (e.g. 'before')")
     p.add_argument("--out", type=Path, default=ROOT / "outputs" / "bench_train_step.json")
     args = p.parse_args(argv)
-    load0 = load_average()
+    load0, probe0 = load_average(), speed_probe()
     cases = [Case(m, pr, args.override) for m in args.models for pr in args.precisions]
     allocator = apply_from_config(cases[0].cfg)  # as bevpr.train does (cpu_allocator=system via --override)
     batches: dict[str, tuple] = {}
@@ -299,7 +300,8 @@ def main(argv=None) -> int:
         "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
         "machine": {"platform": platform.platform(), "torch": torch.__version__, "threads": torch.get_num_threads(),
                     "cpu_count": os.cpu_count(), "load_average_start": load0, "load_average_end": load_average(),
-                    "cpu_allocator": allocator, "cpu_model": cpu_model(), "cpu_bf16": cpu_bf16_path()[1]},
+                    "cpu_allocator": allocator, "cpu_model": cpu_model(), "cpu_bf16": cpu_bf16_path()[1],
+                    "speed_probe": {"start": probe0, "end": speed_probe()}},
         "method": f"median of {args.repeats} interleaved manual steps after {args.warmup} warm-up; same batch per model",
         "overrides": args.override,
         "results": results,
@@ -313,8 +315,11 @@ def main(argv=None) -> int:
 
 
 def print_table(report: dict) -> None:
-    print(f"commit {report['commit']}  threads={report['machine']['threads']}  "
-          f"load avg {report['machine']['load_average_start']} -> {report['machine']['load_average_end']}")  # fmt: skip
+    m = report["machine"]
+    print(f"commit {report['commit']}  threads={m['threads']}  "
+          f"load avg {m['load_average_start']} -> {m['load_average_end']}")  # fmt: skip
+    if "speed_probe" in m:
+        print(f"GEMM speed probe: start {describe(m['speed_probe']['start'])}; end {describe(m['speed_probe']['end'])}")
     cols = ("data", *STAGES, "step", "lightning")
     print(f"{'model/precision':<28}" + "".join(f"{c[:9]:>10}" for c in cols) + "   (ms wall; cpu step)")
     for k, r in report["results"].items():
