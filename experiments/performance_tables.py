@@ -6,8 +6,8 @@ Each table sits between ``<!-- perf: NAME -->`` and ``<!-- /perf -->``; NAME is 
 (experiments/results/backbone_budget.summary.json), ``precision_agreement``
 (experiments/results/precision_agreement.json), ``cpu_allocator`` (experiments/results/cpu_allocator.json and
 cpu_allocator_train.json), ``train_step_round3`` (train_step_round3_{before,after}.json), ``bench_bev_round3``
-(bench_bev_round3_{before,after}.json), ``make_train_ab`` (make_train_ab.json and make_train_ab_seed*.json). A missing results file renders as a
-line saying so.
+(bench_bev_round3_{before,after}.json), ``make_train_ab`` (make_train_ab.json and make_train_ab_seed*.json),
+``speed_probe`` (speed_probe_*.json). A missing results file renders as a line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
 """
@@ -243,11 +243,36 @@ def make_train_ab() -> str:
     return "\n".join(out) + "\n"
 
 
+def speed_probe() -> str:
+    """speed_probe_*.json (``python -m bevpr.speed_probe --out ...``): per file the probes and their medians."""
+    out = []
+    for path in sorted(RES.glob("speed_probe_*.json")):
+        doc = json.loads(path.read_text())
+        probes = doc["probes"]
+        p0 = probes[0]
+        med = {k: statistics.median(p[k] for p in probes) for k in ("fp32_gflops", "bf16_gflops", "bf16_over_fp32")}
+        out.append(f"`{path.name}` ({p0['cpu']}, {p0['bf16_path'].removeprefix('the CPU has ')}; {p0['threads']} threads, "
+                   f"{p0['size']}^3 products, {p0['time'][:16]}; `{doc['command']}`): "
+                   f"{len(probes)} probes in a row, fp32 " + ", ".join(f"{p['fp32_gflops']:.0f}" for p in probes)
+                   + " GFLOP/s, bf16 " + ", ".join(f"{p['bf16_gflops']:.0f}" for p in probes)
+                   + " GFLOP/s, bf16/fp32 " + ", ".join(f"{p['bf16_over_fp32']:.1f}" for p in probes)
+                   + f"; medians {med['fp32_gflops']:.0f}, {med['bf16_gflops']:.0f} GFLOP/s, {med['bf16_over_fp32']:.1f}x.")  # fmt: skip
+    step = _load("train_step_round3_after.json")
+    if out and step and "deformable" in step.get("ratios", {}):
+        # the model of the text: a share f of the fp32 step gains the GEMM factor s, the rest nothing
+        r, s = step["ratios"]["deformable"]["bf16_over_fp32_step_wall"], med["bf16_over_fp32"]
+        f = (1 - r) / (1 - 1 / s)
+        out.append(f"With the deformable step's measured bf16/fp32 {r:.2f} (`train_step_round3_after.json`) and s = {s:.1f}: "
+                   f"f = {f:.2f}. The 0.5 target needs f >= {0.5 / (1 - 1 / s):.2f} at s = {s:.1f}, and f >= "
+                   f"{0.5 / (1 - 1 / 8.5):.2f} at the AMX CPU's s = 8.5, where f = {f:.2f} would give {1 - f * (1 - 1 / 8.5):.2f}.")  # fmt: skip
+    return ("\n\n".join(out) if out else "(no experiments/results/speed_probe_*.json)") + "\n"
+
+
 RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": backbone_budget,
           "precision_agreement": precision_agreement, "cpu_allocator": cpu_allocator,
           "train_step_round3": lambda: train_step(("round3_before", "round3_after")),
           "bench_bev_round3": lambda: bench_bev("bench_bev_round3_before.json") + "\n" + bench_bev("bench_bev_round3_after.json"),
-          "make_train_ab": make_train_ab}  # fmt: skip
+          "make_train_ab": make_train_ab, "speed_probe": speed_probe}  # fmt: skip
 
 
 def main(argv=None) -> int:
