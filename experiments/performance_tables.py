@@ -46,7 +46,12 @@ def train_step(labels: tuple[str, str] = ("before", "after")) -> str:
             lines.append(f"(no experiments/results/train_step_{label}.json)\n")
             continue
         m = doc["machine"]
-        lines.append(f"**{label}** ({doc.get('label', '')}; commit {doc['commit']}; {m['threads']} threads; load average "
+        cpu = (
+            f"{m['cpu_model']}, {m['cpu_bf16'].removeprefix('the CPU has ')}"
+            if "cpu_model" in m
+            else "CPU model not recorded"
+        )
+        lines.append(f"**{label}** ({doc.get('label', '')}; commit {doc['commit']}; {cpu}; {m['threads']} threads; load average "
                      f"{m['load_average_start'][0]:.1f} -> {m['load_average_end'][0]:.1f}). CPU ms per stage "
                      f"(process CPU time, median), then wall ms of the manual step and of a step inside Trainer.fit:\n")  # fmt: skip
         merged_yaw = all(r["cpu_s"]["yaw"] == 0 for r in doc["results"].values())
