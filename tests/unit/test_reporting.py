@@ -126,6 +126,19 @@ def test_repository_readme_tables_are_up_to_date():
     assert readme.main([str(root / "README.md"), "--check"]) == 0, "run python -m bevpr.reporting.readme"
 
 
+def test_repository_performance_doc_tables_are_up_to_date():
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("performance_tables", root / "experiments" / "performance_tables.py")
+    tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tables)
+    assert tables.main([str(root / "docs" / "performance.md"), "--check"]) == 0, (
+        "run python experiments/performance_tables.py"
+    )
+
+
 def test_table_cli_json_and_old_runs_skipped(tmp_path, capsys):
     from bevpr.reporting.table import main
 
