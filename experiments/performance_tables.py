@@ -7,7 +7,8 @@ Each table sits between ``<!-- perf: NAME -->`` and ``<!-- /perf -->``; NAME is 
 (experiments/results/precision_agreement.json), ``cpu_allocator`` (experiments/results/cpu_allocator.json and
 cpu_allocator_train.json), ``train_step_round3`` (train_step_round3_{before,after}.json), ``bench_bev_round3``
 (bench_bev_round3_{before,after}.json), ``make_train_ab`` (make_train_ab.json and make_train_ab_seed*.json),
-``speed_probe`` (speed_probe_*.json). A missing results file renders as a line saying so.
+``speed_probe`` (speed_probe_*.json), ``precision_ab`` (precision_ab_quality.json and the runs archived under
+runs/precision_ab). A missing results file renders as a line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
 """
@@ -273,11 +274,64 @@ def speed_probe() -> str:
     return ("\n\n".join(out) if out else "(no experiments/results/speed_probe_*.json)") + "\n"
 
 
+def _run_time(run: Path) -> dict | None:
+    """wall, user and system seconds and peak RSS (MB) from a run's time.txt (``/usr/bin/time -f "%e %U %S %M"``)."""
+    p = run / "time.txt"
+    if not p.is_file():
+        return None
+    wall, user, system, rss_kb = p.read_text().split()[-4:]
+    return {"wall": float(wall), "cpu": float(user) + float(system), "rss_mb": int(rss_kb) / 1024}
+
+
+def precision_ab() -> str:
+    """precision_ab_quality.json (bevpr.compare bf16 fp32) and the per-run time and speed probes of runs/precision_ab."""
+    doc, runs = _load("precision_ab_quality.json"), RES / "runs" / "precision_ab"
+    if doc is None or not runs.is_dir():
+        return "(no experiments/results/precision_ab_quality.json)\n"
+    q = doc["query"]
+    lines = ["| seed | bf16 R@1 | fp32 R@1 | bf16 only / fp32 only, exact McNemar p | bf16 wall (CPU) | fp32 wall (CPU) "
+             "| bf16 / fp32 wall | GEMM probe before, fp32 GFLOP/s (bf16 run / fp32 run) |", "|" + "---|" * 8]  # fmt: skip
+    ratios = []
+    for m in q["mcnemar"]:
+        seed = m["seed"]
+        side = {}
+        for arm in ("bf16", "fp32"):
+            run = runs / arm / f"seed{seed}"
+            side[arm] = {"summary": json.loads((run / "test_summary.json").read_text())["sessions"]["query"]["R@1"],
+                         "time": _run_time(run),
+                         "probe": json.loads((run / "probe_before.json").read_text())["probes"][0]
+                         if (run / "probe_before.json").is_file() else None}  # fmt: skip
+        t = {a: side[a]["time"] for a in side}
+        ratio = t["bf16"]["wall"] / t["fp32"]["wall"] if t["bf16"] and t["fp32"] else None
+        if ratio is not None:
+            ratios.append(ratio)
+
+        cell = {a: f"{_min_s(t[a]['wall'])} ({t[a]['cpu']:.0f} s)" if t[a] else "" for a in t}
+
+        probe = " / ".join(
+            f"{side[a]['probe']['fp32_gflops']:.0f}" if side[a]["probe"] else "-" for a in ("bf16", "fp32")
+        )
+        lines.append(f"| {seed} | {side['bf16']['summary']['k']}/{side['bf16']['summary']['n']} | "
+                     f"{side['fp32']['summary']['k']}/{side['fp32']['summary']['n']} | {m['a_only']} / {m['b_only']}, "
+                     f"{m['p']:.2g} | {cell['bf16']} | {cell['fp32']} | {'' if ratio is None else f'{ratio:.2f}'} | {probe} |")  # fmt: skip
+    b = q["bootstrap"]
+    lines += ["", f"Over {q['a']['runs']} seeds: bf16 {100 * q['a']['mean']:.1f} +- {100 * q['a']['std']:.1f}, fp32 "
+              f"{100 * q['b']['mean']:.1f} +- {100 * q['b']['std']:.1f} R@1 (% of {q['a']['n']} test queries, mean +- std over "
+              f"seeds); bf16 - fp32 = {100 * b['diff']:+.1f} points [95% paired bootstrap {100 * b['low']:+.1f}, "
+              f"{100 * b['high']:+.1f}], p = {b['p']:.2g}."]  # fmt: skip
+    if ratios:
+        lines[-1] += (
+            f" bf16 / fp32 wall of the whole run: median {statistics.median(ratios):.2f} over {len(ratios)} seeds."
+        )
+    return "\n".join(lines) + "\n"
+
+
 RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": backbone_budget,
           "precision_agreement": precision_agreement, "cpu_allocator": cpu_allocator,
           "train_step_round3": lambda: train_step(("round3_before", "round3_after")),
           "bench_bev_round3": lambda: bench_bev("bench_bev_round3_before.json") + "\n" + bench_bev("bench_bev_round3_after.json"),
-          "make_train_ab": make_train_ab, "speed_probe": speed_probe}  # fmt: skip
+          "make_train_ab": make_train_ab, "speed_probe": speed_probe,
+          "precision_ab": precision_ab}  # fmt: skip
 
 
 def main(argv=None) -> int:
