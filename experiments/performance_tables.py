@@ -284,13 +284,15 @@ def _run_time(run: Path) -> dict | None:
 
 
 def precision_ab() -> str:
-    """precision_ab_quality.json (bevpr.compare bf16 fp32) and the per-run time and speed probes of runs/precision_ab."""
+    """precision_ab_quality.json (bevpr.compare bf16 fp32) and, per run of runs/precision_ab, its time.txt, GEMM probe
+    and curves.json (experiments/training_curves.py)."""
     doc, runs = _load("precision_ab_quality.json"), RES / "runs" / "precision_ab"
     if doc is None or not runs.is_dir():
         return "(no experiments/results/precision_ab_quality.json)\n"
     q = doc["query"]
     lines = ["| seed | bf16 R@1 | fp32 R@1 | bf16 only / fp32 only, exact McNemar p | bf16 wall (CPU) | fp32 wall (CPU) "
-             "| bf16 / fp32 wall | GEMM probe before, fp32 GFLOP/s (bf16 run / fp32 run) |", "|" + "---|" * 8]  # fmt: skip
+             "| bf16 / fp32 wall | GEMM probe before, fp32 GFLOP/s (bf16 run / fp32 run) "
+             "| triplet loss per epoch, bf16; fp32 | d(a, p) / d(a, n) of the last epoch, bf16; fp32 |", "|" + "---|" * 10]  # fmt: skip
     ratios = []
     for m in q["mcnemar"]:
         seed = m["seed"]
@@ -300,7 +302,9 @@ def precision_ab() -> str:
             side[arm] = {"summary": json.loads((run / "test_summary.json").read_text())["sessions"]["query"]["R@1"],
                          "time": _run_time(run),
                          "probe": json.loads((run / "probe_before.json").read_text())["probes"][0]
-                         if (run / "probe_before.json").is_file() else None}  # fmt: skip
+                         if (run / "probe_before.json").is_file() else None,
+                         "curves": json.loads((run / "curves.json").read_text())["epoch_means"]
+                         if (run / "curves.json").is_file() else {}}  # fmt: skip
         t = {a: side[a]["time"] for a in side}
         ratio = t["bf16"]["wall"] / t["fp32"]["wall"] if t["bf16"] and t["fp32"] else None
         if ratio is not None:
@@ -308,12 +312,18 @@ def precision_ab() -> str:
 
         cell = {a: f"{_min_s(t[a]['wall'])} ({t[a]['cpu']:.0f} s)" if t[a] else "" for a in t}
 
+        c = {a: side[a]["curves"] for a in side}
+        loss = "; ".join(", ".join(f"{v:.3f}" for v in c[a].get("train/triplet_loss", [])) for a in ("bf16", "fp32"))
+        dist = "; ".join(
+            f"{c[a]['train/pos_dist'][-1]:.3f} / {c[a]['train/neg_dist'][-1]:.3f}" if "train/pos_dist" in c[a] else "-"
+            for a in ("bf16", "fp32")
+        )
         probe = " / ".join(
             f"{side[a]['probe']['fp32_gflops']:.0f}" if side[a]["probe"] else "-" for a in ("bf16", "fp32")
         )
         lines.append(f"| {seed} | {side['bf16']['summary']['k']}/{side['bf16']['summary']['n']} | "
                      f"{side['fp32']['summary']['k']}/{side['fp32']['summary']['n']} | {m['a_only']} / {m['b_only']}, "
-                     f"{m['p']:.2g} | {cell['bf16']} | {cell['fp32']} | {'' if ratio is None else f'{ratio:.2f}'} | {probe} |")  # fmt: skip
+                     f"{m['p']:.2g} | {cell['bf16']} | {cell['fp32']} | {'' if ratio is None else f'{ratio:.2f}'} | {probe} | {loss} | {dist} |")  # fmt: skip
     b = q["bootstrap"]
     lines += ["", f"Over {q['a']['runs']} seeds: bf16 {100 * q['a']['mean']:.1f} +- {100 * q['a']['std']:.1f}, fp32 "
               f"{100 * q['b']['mean']:.1f} +- {100 * q['b']['std']:.1f} R@1 (% of {q['a']['n']} test queries, mean +- std over "
