@@ -251,12 +251,13 @@ def make_train_ab() -> str:
 
 def speed_probe() -> str:
     """speed_probe_*.json (``python -m bevpr.speed_probe --out ...``): per file the probes and their medians."""
-    out = []
+    out, ratio_by_cpu = [], {}
     for path in sorted(RES.glob("speed_probe_*.json")):
         doc = json.loads(path.read_text())
         probes = doc["probes"]
         p0 = probes[0]
         med = {k: statistics.median(p[k] for p in probes) for k in ("fp32_gflops", "bf16_gflops", "bf16_over_fp32")}
+        ratio_by_cpu[p0["cpu"]] = med["bf16_over_fp32"]
         out.append(f"`{path.name}` ({p0['cpu']}, {p0['bf16_path'].removeprefix('the CPU has ')}; {p0['threads']} threads, "
                    f"{p0['size']}^3 products, {p0['time'][:16]}; `{doc['command']}`): "
                    f"{len(probes)} probes in a row, fp32 " + ", ".join(f"{p['fp32_gflops']:.0f}" for p in probes)
@@ -264,9 +265,10 @@ def speed_probe() -> str:
                    + " GFLOP/s, bf16/fp32 " + ", ".join(f"{p['bf16_over_fp32']:.1f}" for p in probes)
                    + f"; medians {med['fp32_gflops']:.0f}, {med['bf16_gflops']:.0f} GFLOP/s, {med['bf16_over_fp32']:.1f}x.")  # fmt: skip
     step = _load("train_step_round3_after.json")
-    if out and step and "deformable" in step.get("ratios", {}):
-        # the model of the text: a share f of the fp32 step gains the GEMM factor s, the rest nothing
-        r, s = step["ratios"]["deformable"]["bf16_over_fp32_step_wall"], med["bf16_over_fp32"]
+    cpu = step["machine"].get("cpu_model") if step else None
+    if cpu in ratio_by_cpu and "deformable" in step.get("ratios", {}):
+        # the model of the text: a share f of the fp32 step gains the GEMM factor s (probed on the step's CPU model)
+        r, s = step["ratios"]["deformable"]["bf16_over_fp32_step_wall"], ratio_by_cpu[cpu]
         f = (1 - r) / (1 - 1 / s)
         out.append(f"With the deformable step's measured bf16/fp32 {r:.2f} (`train_step_round3_after.json`) and s = {s:.1f}: "
                    f"f = {f:.2f}. The 0.5 target needs f >= {0.5 / (1 - 1 / s):.2f} at s = {s:.1f}, and f >= "
