@@ -27,12 +27,17 @@ from bevpr.data.files import atomic_write_text
 ROOT = Path(__file__).resolve().parents[1]
 RES = ROOT / "experiments" / "results"
 BLOCK = re.compile(r"(<!-- perf: (?P<name>\w+) -->\n)(?P<body>.*?)(<!-- /perf -->)", re.S)
+AMX_GEMM_BF16_OVER_FP32 = 8.5  # issue 10's measurement on its AMX-BF16 CPU (2048^3: 1,830 vs 216 GFLOP/s)
 STAGES = ("backbone", "encoder", "polar", "fusion", "aggregator", "mining", "yaw", "backward", "optimizer", "step")
 
 
+def _json_or(path: Path, default):
+    """The parsed JSON of ``path``, or ``default`` where there is no such file."""
+    return json.loads(path.read_text()) if path.is_file() else default
+
+
 def _load(name: str) -> dict | None:
-    p = RES / name
-    return json.loads(p.read_text()) if p.is_file() else None
+    return _json_or(RES / name, None)
 
 
 def _ms(v) -> str:
@@ -268,21 +273,21 @@ def speed_probe() -> str:
     cpu = step["machine"].get("cpu_model") if step else None
     if cpu in ratio_by_cpu and "deformable" in step.get("ratios", {}):
         # the model of the text: a share f of the fp32 step gains the GEMM factor s (probed on the step's CPU model)
-        r, s = step["ratios"]["deformable"]["bf16_over_fp32_step_wall"], ratio_by_cpu[cpu]
+        r, s, amx = step["ratios"]["deformable"]["bf16_over_fp32_step_wall"], ratio_by_cpu[cpu], AMX_GEMM_BF16_OVER_FP32
         f = (1 - r) / (1 - 1 / s)
         out.append(f"With the deformable step's measured bf16/fp32 {r:.2f} (`train_step_round3_after.json`) and s = {s:.1f}: "
                    f"f = {f:.2f}. The 0.5 target needs f >= {0.5 / (1 - 1 / s):.2f} at s = {s:.1f}, and f >= "
-                   f"{0.5 / (1 - 1 / 8.5):.2f} at the AMX CPU's s = 8.5, where f = {f:.2f} would give {1 - f * (1 - 1 / 8.5):.2f}.")  # fmt: skip
+                   f"{0.5 / (1 - 1 / amx):.2f} at the AMX CPU's s = {amx}, where f = {f:.2f} would give {1 - f * (1 - 1 / amx):.2f}.")  # fmt: skip
     return ("\n\n".join(out) if out else "(no experiments/results/speed_probe_*.json)") + "\n"
 
 
 def _run_time(run: Path) -> dict | None:
-    """wall, user and system seconds and peak RSS (MB) from a run's time.txt (``/usr/bin/time -f "%e %U %S %M"``)."""
+    """Wall and CPU (user + system) seconds from a run's time.txt (``/usr/bin/time -f "%e %U %S %M"``)."""
     p = run / "time.txt"
     if not p.is_file():
         return None
-    wall, user, system, rss_kb = p.read_text().split()[-4:]
-    return {"wall": float(wall), "cpu": float(user) + float(system), "rss_mb": int(rss_kb) / 1024}
+    wall, user, system, _rss_kb = p.read_text().split()[-4:]
+    return {"wall": float(wall), "cpu": float(user) + float(system)}
 
 
 def precision_ab() -> str:
@@ -303,17 +308,13 @@ def precision_ab() -> str:
             run = runs / arm / f"seed{seed}"
             side[arm] = {"summary": json.loads((run / "test_summary.json").read_text())["sessions"]["query"]["R@1"],
                          "time": _run_time(run),
-                         "probe": json.loads((run / "probe_before.json").read_text())["probes"][0]
-                         if (run / "probe_before.json").is_file() else None,
-                         "curves": json.loads((run / "curves.json").read_text())["epoch_means"]
-                         if (run / "curves.json").is_file() else {}}  # fmt: skip
+                         "probe": _json_or(run / "probe_before.json", {"probes": [None]})["probes"][0],
+                         "curves": _json_or(run / "curves.json", {"epoch_means": {}})["epoch_means"]}  # fmt: skip
         t = {a: side[a]["time"] for a in side}
         ratio = t["bf16"]["wall"] / t["fp32"]["wall"] if t["bf16"] and t["fp32"] else None
         if ratio is not None:
             ratios.append(ratio)
-
         cell = {a: f"{_min_s(t[a]['wall'])} ({t[a]['cpu']:.0f} s)" if t[a] else "" for a in t}
-
         c = {a: side[a]["curves"] for a in side}
         loss = "; ".join(", ".join(f"{v:.3f}" for v in c[a].get("train/triplet_loss", [])) for a in ("bf16", "fp32"))
         dist = "; ".join(
