@@ -70,7 +70,8 @@ class DFTAggregator(nn.Module):
         self.crop = crop
         self.normalize = normalize
 
-    def forward(self, polar: torch.Tensor) -> torch.Tensor:
+    def spectrum(self, polar: torch.Tensor) -> torch.Tensor:
+        """(B, C, R, S) -> (B, C * crop * crop) fp32: the cropped magnitude, not normalized."""
         R, S = polar.shape[-2:]
         if R < self.crop or S < self.crop:
             raise ValueError(
@@ -79,23 +80,79 @@ class DFTAggregator(nn.Module):
         with fp32(polar.device):
             mag = dft_magnitude(as_fp32(polar))
         r0, s0 = R // 2 - self.crop // 2, S // 2 - self.crop // 2
-        desc = mag[..., r0 : r0 + self.crop, s0 : s0 + self.crop].flatten(1)
+        return mag[..., r0 : r0 + self.crop, s0 : s0 + self.crop].flatten(1)
+
+    def forward(self, polar: torch.Tensor) -> torch.Tensor:
+        desc = self.spectrum(polar)
         return F.normalize(desc, dim=1) if self.normalize else desc
 
 
+class SpectrumCentring(nn.Module):
+    """Subtract the mean magnitude spectrum before the L2 normalization: (B, D) -> (B, D), fp32.
+
+    Why: a magnitude spectrum is nonnegative, and every place shares a large common part (the DC term, the
+    rings' mean profile, the rig's coverage pattern, whose magnitude no yaw changes). Normalized, that part
+    makes all descriptors nearly parallel (L2 distances ~0.01 at random init), and batch-hard mining then
+    rewards growing it: shrinking every distance by the same factor lowers d(a, p) - d(a, n) while the
+    hardest positive is farther than the hardest negative. Some seeds of the 3-epoch recipe ended there,
+    with nearly all of the descriptor's energy in the DC term (docs/design.md, "Spectrum centring").
+    Subtracting the mean spectrum removes that part.
+
+    Training subtracts the batch mean (with its gradient, as batch normalization does) and tracks a running
+    mean (``momentum``; the first batch sets it); evaluation subtracts the running mean. The mean is one
+    fixed vector, so rotation invariance stays exact, and it is point symmetric like every magnitude
+    spectrum, so :mod:`bevpr.inference.packing` still applies. An untrained module (no batch seen) subtracts
+    zero.
+    """
+
+    def __init__(self, dim: int, momentum: float = 0.1):
+        super().__init__()
+        if not 0.0 < momentum <= 1.0:
+            raise ValueError(f"SpectrumCentring: momentum must be in (0, 1], got {momentum}")
+        self.momentum = momentum
+        self.register_buffer("running_mean", torch.zeros(dim))
+        self.register_buffer("batches_seen", torch.zeros((), dtype=torch.long))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return x - self.running_mean
+        if len(x) < 2:
+            raise ValueError(
+                f"SpectrumCentring: training needs at least 2 places per batch to centre on, got {len(x)} "
+                "(datamodule.batch_size, or aggregator.centre=false)"
+            )
+        mean = x.mean(dim=0)
+        with torch.no_grad():
+            m = 1.0 if int(self.batches_seen) == 0 else self.momentum
+            self.running_mean.lerp_(mean.detach(), m)
+            self.batches_seen += 1
+        return x - mean
+
+
 class DFTHead(nn.Module):
-    """Channel reduction (3x3 conv, circular along sectors) then :class:`DFTAggregator`.
+    """Channel reduction (3x3 conv, circular along sectors), :class:`DFTAggregator`'s cropped magnitude,
+    optionally :class:`SpectrumCentring`, then the L2 normalization.
 
     (B, in_channels, R, S) -> (B, reduced_channels * crop * crop). The reduction is a single linear conv
     (as in the paper), so it commutes with sector shifts and the descriptor stays exactly invariant.
+    ``centre=False`` is the paper's head; the default recipe (conf/aggregator/dft.yaml) centres.
     """
 
-    def __init__(self, in_channels: int, reduced_channels: int = 1, crop: int = 16, kernel_size: int = 3):
+    def __init__(
+        self,
+        in_channels: int,
+        reduced_channels: int = 1,
+        crop: int = 16,
+        kernel_size: int = 3,
+        centre: bool = False,
+        centre_momentum: float = 0.1,
+    ):
         super().__init__()
         self.in_channels = in_channels
         self.reduce = PolarConv2d(in_channels, reduced_channels, kernel_size)
         self.dft = DFTAggregator(crop=crop)
         self.out_dim = reduced_channels * crop * crop
+        self.centring = SpectrumCentring(self.out_dim, centre_momentum) if centre else None
 
     def forward(self, polar: torch.Tensor) -> torch.Tensor:
         if polar.shape[1] != self.in_channels:
@@ -103,4 +160,6 @@ class DFTHead(nn.Module):
                 f"DFTHead expects {self.in_channels} channels, got polar BEV of shape {tuple(polar.shape)}"
             )
         with fp32(polar.device):
-            return self.dft(self.reduce(as_fp32(polar)))
+            if self.centring is None:
+                return self.dft(self.reduce(as_fp32(polar)))
+            return F.normalize(self.centring(self.dft.spectrum(self.reduce(as_fp32(polar)))), dim=1)
