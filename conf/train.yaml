@@ -33,6 +33,8 @@ model:
   num_sectors: 120
   bev_channels: 128
   yaw_temperature: 10.0
+  spectrum_centring: true  # DFT head (aggregator.centre): subtract the mean magnitude spectrum before the L2
+                           # normalization; false: the paper's head (docs/design.md "Spectrum centring")
 
 datamodule:
   _target_: bevpr.data.datamodule.PlaceDataModule

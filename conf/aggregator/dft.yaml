@@ -3,7 +3,6 @@ _target_: bevpr.models.aggregators.DFTHead
 in_channels: ${oc.select:fusion.out_channels,${encoder.out_channels}}   # the fused channels, else the encoder's
 reduced_channels: 1
 crop: 16
-centre: true            # subtract the mean magnitude spectrum before the L2 normalization (running mean at
-                        # evaluation). Without it the 3-epoch recipe collapsed on some seeds: every descriptor
-                        # parallel to the shared DC term (docs/design.md "Spectrum centring"). false: the paper's head
-centre_momentum: 0.1
+centre: ${model.spectrum_centring}   # subtract the mean magnitude spectrum before the L2 normalization (running
+                        # mean at evaluation). Without it the 3-epoch recipe collapsed on some seeds: every
+                        # descriptor parallel to the shared DC term (docs/design.md "Spectrum centring")

@@ -158,6 +158,7 @@ def run_all(
     execute: Callable[[list[str], Path], int] = default_execute,
     print_fn: Callable[[str], None] = print,
     keep_going: bool = True,
+    drift: Callable[[Path, tuple[str, ...]], list[str]] | None = None,
 ) -> dict[str, int]:
     """Run every run that is not done, in order (an evaluation after its training), ``jobs`` at a time.
 
@@ -166,10 +167,17 @@ def run_all(
     ``{"done_before", "ran", "failed", "blocked"}``. ``execute(argv, log_path) -> returncode``.
     An interruption (Ctrl-C, SIGTERM, a crash) terminates the runs in flight (:func:`stop_runs`); their
     folders stay resumable.
+
+    A training whose config would differ from its arm's runs already there (``drift``, by default
+    :func:`bevpr.study.recipe.recipe_drift`) is not started: it is counted blocked with the differing keys
+    printed, and its evaluations are skipped.
     """
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
     from bevpr.reporting.results import git_commit
+    from bevpr.study.recipe import recipe_drift
+
+    drift = drift or recipe_drift
 
     todo = [it for it in items if run_status(it) != "done"]
     counts = {"done_before": len(items) - len(todo), "ran": 0, "failed": 0, "blocked": 0}
@@ -241,6 +249,18 @@ def run_all(
                     if it.parent is not None and run_status(it.parent) != "done":
                         continue  # waits for its training
                     pending.remove(it)
+                    why = drift(it.run_dir, it.overrides) if it.kind == "train" else []
+                    if why:
+                        counts["blocked"] += 1
+                        failed.add(it.run_dir)
+                        print_fn(
+                            f"skip {it.label}: its config would differ from the runs of its arm already there "
+                            "(a default changed, or precision=auto resolves differently on this machine):\n  "
+                            + "\n  ".join(why)
+                            + "\n  to train it like them, state their values under `pinned:` in the study file; "
+                            f"to retrain the arm with today's config, move {it.run_dir.parent} aside"
+                        )
+                        continue
                     launch(it, pool)
                 if not running:
                     break

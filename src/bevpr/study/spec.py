@@ -10,6 +10,9 @@ retraining (``bevpr.evaluate`` overrides: held-out sessions, fault draws, towns,
     question: str                    # what the study asks
     seeds: [0, 1, 2]
     common: [key=value, ...]         # overrides of every training of the study
+    pinned: [key=value, ...]         # overrides of every training that are not part of the run folders' names:
+                                     # the values a changed default had when the study's runs were trained
+                                     # (bevpr.study.recipe checks every new training against its arm's runs)
     arms:                            # name -> {train: [overrides], minutes: est. minutes per run,
       vanilla_rgb: {train: [encoder=vanilla], minutes: 15}     #          kind: train | scan_context}
     evaluations:                     # name -> {overrides: [bevpr.evaluate overrides], sessions: [...], minutes}
@@ -165,6 +168,7 @@ class Study:
     radii: tuple[float, ...]
     raw: dict
     drops: list[Drop] = field(default_factory=list)
+    pinned: tuple[str, ...] = ()
 
     def eval_names(self, pattern: str) -> list[str]:
         """The evaluation names an EVAL pattern selects (``test`` is the training's own test)."""
@@ -372,6 +376,7 @@ def load_study(name_or_path: str | Path, study_dir: Path = STUDY_DIR) -> Study:
         radii=tuple(float(r) for r in raw.get("radii", [1, 2, 3, 5, 7.5, 10, 15, 20, 25])),
         raw=raw,
         drops=drops,
+        pinned=_overrides(raw.get("pinned"), _where(path, "pinned")),
     )
     for ev, _ in table:
         study.eval_names(ev)
@@ -443,7 +448,7 @@ def expand_runs(study: Study, root: Path, extra: tuple[str, ...] = ()) -> list[R
         train_ov = (*study.common, *arm.overrides, *extra)
         folder = root / f"{arm.name}-{_digest(['train', train_ov])}"
         for seed in study.seeds:
-            ov = (*train_ov, f"seed={seed}")
+            ov = (*train_ov, *study.pinned, f"seed={seed}")
             t = RunItem("train", arm.name, seed, "test", folder / f"seed{seed}", ov, arm.minutes, cost=arm.cost)
             items.append(t)
             for ev in study.evaluations.values():

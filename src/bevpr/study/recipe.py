@@ -1,0 +1,129 @@
+"""Recipe drift: a training about to join a study folder must train what that folder's runs trained.
+
+A study's run folders are named by its overrides (:func:`bevpr.study.spec.expand_runs`), not by the whole
+config, so a changed default (a new ``aggregator.centre``, a machine where ``precision=auto`` resolves
+differently) would silently give the remaining seeds of an arm another recipe than its finished seeds, and the
+study would compare runs that differ in more than their arm. Before a training starts,
+:func:`recipe_drift` composes its config as ``bevpr.train`` will (``precision`` resolved on this machine) and
+compares it with the ``config.yaml`` of the arm's runs already there (its own, when it resumes). Keys that
+name places on disk or depend on the seed are left out (:data:`IGNORED`).
+
+A study whose runs predate a change restates their values under ``pinned:`` (applied to its trainings, not
+part of the folder names). A key that an older config lacks (the option did not exist yet) matches only when
+:data:`LEGACY` records the value that does what the code did before the option existed, and the new config
+has that value; any other key missing on one side is reported.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+from pathlib import Path
+
+import yaml
+
+# keys that differ between runs of one recipe: places on disk, the seed, how the run was started
+IGNORED = (
+    "seed",
+    "datamodule.seed",
+    "ckpt_path",
+    "paths.*",
+    "data.root",
+    "datamodule.data.root",
+    "trainer.default_root_dir",
+    "logger.save_dir",
+    "callbacks.*.dirpath",
+    "callbacks.*.output_dir",
+    "cpu_allocator",  # how freed memory is reused: speed and peak memory, not what is computed
+)
+
+# options added after study runs existed -> the value that reproduces those runs (the code before the option)
+LEGACY = {
+    "model.spectrum_centring": False,  # the DFT head had no spectrum centring
+    "aggregator.centre": False,
+    "encoder.query_sharing": "cell",  # deformable encoder: one learned query per cell (6e7d71d added the others)
+    "encoder.offset_init": "detr",
+    "datamodule.augment.rig.enabled": False,  # rig augmentation (bevpr.data.rig_augment) did not exist
+    "datamodule.augment.rig.camera_dropout_p": 0.0,
+    "datamodule.augment.rig.zoom": [1.0, 1.0],
+    "datamodule.augment.rig.mount_rot_sigma_deg": 0.0,
+    "datamodule.augment.rig.calib_rot_sigma_deg": 0.0,
+    "datamodule.augment.rig.calib_trans_sigma_m": 0.0,
+    "aggregator.init": "random",  # NetVLAD: random centroids (k-means initialisation came later)
+    "aggregator.init_samples": 50000,  # read by init=kmeans only
+}
+
+
+def flatten(d: object, prefix: str = "") -> dict[str, object]:
+    """Nested mappings -> {dotted.key: leaf}; lists are leaves."""
+    if not isinstance(d, dict):
+        return {prefix: d}
+    out: dict[str, object] = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, dict) and v:
+            out.update(flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def _ignored(key: str) -> bool:
+    return any(fnmatch.fnmatchcase(key, pat) for pat in IGNORED)
+
+
+def compose_train_config(overrides: tuple[str, ...]) -> dict:
+    """The resolved config ``python -m bevpr.train <overrides>`` would run, with ``precision`` resolved here."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    import bevpr  # noqa: F401  (registers the OmegaConf resolvers)
+    from bevpr.models.precision import resolve_config_precision
+    from bevpr.study.spec import CONF_DIR
+
+    keep = [o for o in overrides if not o.split("=", 1)[0].lstrip("+~").startswith(("hydra.", "hydra/"))]
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=[*keep, "paths.output_dir=."])
+    GlobalHydra.instance().clear()
+    resolve_config_precision(cfg)
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def config_differences(new: dict, old: dict) -> list[str]:
+    """``key: <new> (now) vs <old>`` for every recipe key where two resolved configs differ (sorted)."""
+    a, b = flatten(new), flatten(old)
+    out = []
+    for key in sorted(set(a) | set(b)):
+        if _ignored(key):
+            continue
+        if key not in b and key in LEGACY and a[key] == LEGACY[key]:
+            continue  # a newer option, set to what the code did before it existed
+        va, vb = a.get(key, "<absent>"), b.get(key, "<absent>")
+        if va != vb:
+            out.append(f"{key}: {va!r} (now) vs {vb!r}")
+    return out
+
+
+def reference_config(run_dir: Path) -> Path | None:
+    """The config.yaml a training in ``run_dir`` must match: its own (a resume), else the first of its arm's
+    other seed folders (``run_dir.parent/seed*/config.yaml``, finished ones first)."""
+    own = run_dir / "config.yaml"
+    if own.is_file():
+        return own
+    siblings = sorted(p for p in run_dir.parent.glob("seed*/config.yaml") if p.parent != run_dir)
+    done = [p for p in siblings if (p.parent / "test_summary.json").is_file()]
+    return (done or siblings or [None])[0]
+
+
+def recipe_drift(run_dir: Path, overrides: tuple[str, ...]) -> list[str]:
+    """Why a training with ``overrides`` must not start in ``run_dir`` (empty: it may). Each line names the
+    reference config and one differing key."""
+    ref = reference_config(run_dir)
+    if ref is None:
+        return []
+    try:
+        old = yaml.safe_load(ref.read_text()) or {}
+    except yaml.YAMLError as e:
+        return [f"{ref}: not valid YAML ({e}); move the folder aside to retrain it"]
+    return [f"{ref}: {d}" for d in config_differences(compose_train_config(overrides), old)]
