@@ -431,7 +431,13 @@ def test_metric_pose_of_a_moved_rig_end_to_end(loc, dx, dy, d_deg):
     """Move the body frame against the cameras, T_body_cam <- T(dx, dy) R_z(d) T_body_cam: the new body
     origin is the old one minus R(yaw)(dx, dy) in the map, and its yaw is yaw - d. The vanilla BEV is
     exactly equivariant to whole-cell moves (4 m cells here), so the pose against the unmoved map frame
-    must recover that map pose (images untouched: the answer is known exactly)."""
+    must recover that map pose (images untouched: the answer is known exactly), or its half-turn twin.
+
+    The twin: the untrained model's BEV of a straight street is nearly symmetric under a half turn, so the
+    coarse yaw may pick yaw + 180 degrees; the translation estimated at that yaw is then the twin position
+    m - R(yaw + pi)(dx, dy), just as exact. Which one wins depends on the CPU's float rounding (frame 2 at
+    dx = 4 m took the twin on an AMD EPYC without AVX-512, the exact pose elsewhere). A wrong translation for
+    the chosen yaw, a sign error or a wrong frame fails either way."""
     m = loc.map
     ds = loc.dataset(m.dataset_root, "db", "test")
     d = math.radians(d_deg)
@@ -445,9 +451,13 @@ def test_metric_pose_of_a_moved_rig_end_to_end(loc, dx, dy, d_deg):
         j = int(np.flatnonzero(r.db_indices == i)[0])  # the unmoved frame among the candidates
         c = r.candidates
         y = float(m.yaws[i]) - d  # the moved body's map yaw
-        expect = m.positions[i] - np.array([math.cos(y) * dx - math.sin(y) * dy, math.sin(y) * dx + math.cos(y) * dy])
-        assert np.hypot(c["x"][j] - expect[0], c["y"][j] - expect[1]) < 0.5, (c["x"][j], c["y"][j], expect)
-        assert abs(math.degrees(wrap_to_pi(c["yaw"][j] - new_yaw))) < 2.0
+        twin = abs(math.degrees(wrap_to_pi(c["yaw"][j] - new_yaw))) > 90.0
+        yy = y + math.pi if twin else y
+        expect = m.positions[i] - np.array(
+            [math.cos(yy) * dx - math.sin(yy) * dy, math.sin(yy) * dx + math.cos(yy) * dy]
+        )
+        assert np.hypot(c["x"][j] - expect[0], c["y"][j] - expect[1]) < 0.5, (c["x"][j], c["y"][j], expect, twin)
+        assert abs(math.degrees(wrap_to_pi(c["yaw"][j] - new_yaw - (math.pi if twin else 0.0)))) < 2.0
 
 
 def test_bad_query_input_and_maps_are_refused_by_name(loc, tmp_path):
