@@ -30,6 +30,7 @@ for seed in $SEEDS; do
     mkdir -p $A/$arm/seed$seed
     cp "$d"/{config.yaml,test_metrics.json,test_queries.csv,test_summary.json,train.log,data_wait.json,time.txt} \
        "$d"/{probe_before.json,probe_after.json} $A/$arm/seed$seed/
+    echo "aggregator.centre=$centre" > $A/$arm/seed$seed/run_label.txt   # the row label of bevpr.reporting.table
     python experiments/training_curves.py "$d" --out-dir $A/$arm > /dev/null
     if [ -d $A/centred ] && [ -d $A/uncentred ]; then
       python -m bevpr.compare $A/centred $A/uncentred --json experiments/results/centring_ab_quality.json
