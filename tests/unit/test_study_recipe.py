@@ -4,7 +4,8 @@ from pathlib import Path
 
 import yaml
 
-from bevpr.study.recipe import LEGACY, compose_train_config, config_differences, recipe_drift, reference_config
+from bevpr.config_legacy import LEGACY_VALUES
+from bevpr.study.recipe import compose_train_config, config_differences, recipe_drift, reference_config
 from bevpr.study.runner import run_all
 from bevpr.study.spec import RunItem, expand_runs, load_study
 
@@ -19,7 +20,7 @@ def test_differences_name_the_key_and_both_values_and_skip_places_and_seeds():
 
 def test_a_newer_option_matches_older_configs_only_at_its_legacy_value():
     old = {"model": {"num_rings": 40}}
-    assert LEGACY["model.spectrum_centring"] is False
+    assert LEGACY_VALUES["model.spectrum_centring"] is False
     assert config_differences({"model": {"num_rings": 40, "spectrum_centring": False}}, old) == []
     assert config_differences({"model": {"num_rings": 40, "spectrum_centring": True}}, old) == [
         "model.spectrum_centring: True (now) vs '<absent>'"

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from bevpr.config_legacy import LEGACY_VALUES
 from bevpr.reporting.run_files import QueryTable, read_query_table
 
 log = logging.getLogger(__name__)
@@ -17,9 +18,6 @@ IGNORED_FOR_GROUPING = ("seed", "paths", "ckpt_path", "test_after_fit", "cpu_all
 # config blocks added after runs were made, whose disabled state is the behaviour of those older runs: a disabled
 # block is left out of the grouping key, so a run made before the block existed groups with one made after
 OFF_MEANS_ABSENT = (("datamodule", "augment", "rig"),)
-# config keys added after runs were made, whose default is the behaviour of those older runs: left out of the
-# grouping key at that default
-DEFAULT_MEANS_ABSENT = ((("encoder", "query_sharing"), "cell"), (("encoder", "offset_init"), "detr"))
 
 
 @dataclass
@@ -113,8 +111,8 @@ def group_key(run: Run) -> str:
         c["data"] = {k: v for k, v in c["data"].items() if k != "root"}
     for path in OFF_MEANS_ABSENT:  # a block that is there but disabled
         c = _drop_at(c, path, lambda v: isinstance(v, dict) and not v.get("enabled", False))
-    for path, default in DEFAULT_MEANS_ABSENT:
-        c = _drop_at(c, path, lambda v, d=default: v == d)
+    for key, legacy in LEGACY_VALUES.items():  # options newer than some runs, at the value of those runs
+        c = _drop_at(c, tuple(key.split(".")), lambda v, d=legacy: v == d)
     return json.dumps(c, sort_keys=True, default=str)
 
 

@@ -10,7 +10,7 @@ name places on disk or depend on the seed are left out (:data:`IGNORED`).
 
 A study whose runs predate a change restates their values under ``pinned:`` (applied to its trainings, not
 part of the folder names). A key that an older config lacks (the option did not exist yet) matches only when
-:data:`LEGACY` records the value that does what the code did before the option existed, and the new config
+:data:`bevpr.config_legacy.LEGACY_VALUES` records the value that does what the code did before the option existed, and the new config
 has that value; any other key missing on one side is reported.
 """
 
@@ -20,6 +20,8 @@ import fnmatch
 from pathlib import Path
 
 import yaml
+
+from bevpr.config_legacy import LEGACY_VALUES
 
 # keys that differ between runs of one recipe: places on disk, the seed, how the run was started
 IGNORED = (
@@ -35,22 +37,6 @@ IGNORED = (
     "callbacks.*.output_dir",
     "cpu_allocator",  # how freed memory is reused: speed and peak memory, not what is computed
 )
-
-# options added after study runs existed -> the value that reproduces those runs (the code before the option)
-LEGACY = {
-    "model.spectrum_centring": False,  # the DFT head had no spectrum centring
-    "aggregator.centre": False,
-    "encoder.query_sharing": "cell",  # deformable encoder: one learned query per cell (6e7d71d added the others)
-    "encoder.offset_init": "detr",
-    "datamodule.augment.rig.enabled": False,  # rig augmentation (bevpr.data.rig_augment) did not exist
-    "datamodule.augment.rig.camera_dropout_p": 0.0,
-    "datamodule.augment.rig.zoom": [1.0, 1.0],
-    "datamodule.augment.rig.mount_rot_sigma_deg": 0.0,
-    "datamodule.augment.rig.calib_rot_sigma_deg": 0.0,
-    "datamodule.augment.rig.calib_trans_sigma_m": 0.0,
-    "aggregator.init": "random",  # NetVLAD: random centroids (k-means initialisation came later)
-    "aggregator.init_samples": 50000,  # read by init=kmeans only
-}
 
 
 def flatten(d: object, prefix: str = "") -> dict[str, object]:
@@ -97,7 +83,7 @@ def config_differences(new: dict, old: dict) -> list[str]:
     for key in sorted(set(a) | set(b)):
         if _ignored(key):
             continue
-        if key not in b and key in LEGACY and a[key] == LEGACY[key]:
+        if key not in b and key in LEGACY_VALUES and a[key] == LEGACY_VALUES[key]:
             continue  # a newer option, set to what the code did before it existed
         va, vb = a.get(key, "<absent>"), b.get(key, "<absent>")
         if va != vb:
