@@ -37,7 +37,7 @@ def test_centring_gradient_flows_through_the_batch_mean():
 
 
 def test_centring_refuses_a_single_place_in_training_and_a_bad_momentum():
-    with pytest.raises(ValueError, match=r"at least 2 places.*got 1.*aggregator\.centre"):
+    with pytest.raises(ValueError, match=r"at least 2 places.*got 1.*model\.spectrum_centring=false"):
         SpectrumCentring(4).train()(torch.ones(1, 4))
     with pytest.raises(ValueError, match="momentum must be in"):
         SpectrumCentring(4, momentum=0.0)

@@ -69,6 +69,10 @@ def test_pinned_overrides_reach_the_trainings_but_not_the_folder_names(tmp_path)
     (p,), (q,) = expand_runs(load_study(plain), tmp_path), expand_runs(load_study(pinned), tmp_path)
     assert p.run_dir == q.run_dir
     assert "model.spectrum_centring=false" in q.overrides and "model.spectrum_centring=false" not in p.overrides
+    # the arm's (and the command line's) own value of a pinned key comes later, so it wins
+    assert q.overrides.index("model.spectrum_centring=false") < q.overrides.index("encoder=vanilla")
+    (r,) = expand_runs(load_study(pinned), tmp_path, extra=("model.spectrum_centring=true",))
+    assert r.overrides.index("model.spectrum_centring=false") < r.overrides.index("model.spectrum_centring=true")
 
 
 def test_runner_refuses_a_drifting_training_and_skips_its_evaluation(tmp_path):

@@ -92,7 +92,7 @@ class SpectrumCentring(nn.Module):
 
     Why: a magnitude spectrum is nonnegative, and every place shares a large common part (the DC term, the
     rings' mean profile, the rig's coverage pattern, whose magnitude no yaw changes). Normalized, that part
-    makes all descriptors nearly parallel (L2 distances ~0.01 at random init), and batch-hard mining then
+    makes all descriptors nearly parallel (mined L2 distances 0.02-0.05 at random init), and batch-hard mining then
     rewards growing it: shrinking every distance by the same factor lowers d(a, p) - d(a, n) while the
     hardest positive is farther than the hardest negative. Some seeds of the 3-epoch recipe ended there,
     with nearly all of the descriptor's energy in the DC term (docs/design.md, "Spectrum centring").
@@ -119,7 +119,7 @@ class SpectrumCentring(nn.Module):
         if len(x) < 2:
             raise ValueError(
                 f"SpectrumCentring: training needs at least 2 places per batch to centre on, got {len(x)} "
-                "(datamodule.batch_size, or aggregator.centre=false)"
+                "(datamodule.batch_size, or model.spectrum_centring=false)"
             )
         mean = x.mean(dim=0)
         with torch.no_grad():

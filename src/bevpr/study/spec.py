@@ -448,7 +448,8 @@ def expand_runs(study: Study, root: Path, extra: tuple[str, ...] = ()) -> list[R
         train_ov = (*study.common, *arm.overrides, *extra)
         folder = root / f"{arm.name}-{_digest(['train', train_ov])}"
         for seed in study.seeds:
-            ov = (*train_ov, *study.pinned, f"seed={seed}")
+            # pins right after common: an arm's or the command line's own value of a pinned key still wins
+            ov = (*study.common, *study.pinned, *arm.overrides, *extra, f"seed={seed}")
             t = RunItem("train", arm.name, seed, "test", folder / f"seed{seed}", ov, arm.minutes, cost=arm.cost)
             items.append(t)
             for ev in study.evaluations.values():
