@@ -53,7 +53,14 @@ def test_every_group_option_composes(group, option):
     cfg = _compose(over)
     res = _resolve(cfg)
     assert (
-        res["model"] == {"num_rings": 40, "num_sectors": 120, "bev_channels": 128, "yaw_temperature": 10.0}
+        res["model"]
+        == {
+            "num_rings": 40,
+            "num_sectors": 120,
+            "bev_channels": 128,
+            "yaw_temperature": 10.0,
+            "spectrum_centring": True,
+        }
         or group == "debug"
     )
 
@@ -62,6 +69,8 @@ def test_defaults_are_the_deformable_dft_method():
     cfg = _resolve(_compose([]))
     assert cfg["encoder"]["_target_"].endswith("DeformableBEVEncoder")
     assert cfg["aggregator"]["_target_"].endswith("DFTHead")
+    assert cfg["aggregator"]["centre"] is True  # spectrum centring; the paper's head is one switch away
+    assert _resolve(_compose(["model.spectrum_centring=false"]))["aggregator"]["centre"] is False
     assert cfg["trainer"]["accelerator"] == "cpu" and cfg["fusion"]["_target_"] is None
     pano = _resolve(_compose(["encoder=panorama"]))
     assert pano["aggregator"]["_target_"].endswith("GeMHead")
