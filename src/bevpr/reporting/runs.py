@@ -102,8 +102,16 @@ def _without_run_dir(node, run_dir: str):
 
 def group_key(run: Run) -> str:
     """Canonical config of a run without what only tells seeds / folders apart."""
-    run_dir = str((run.config.get("paths") or {}).get("output_dir") or "")
-    c = {k: v for k, v in run.config.items() if k not in IGNORED_FOR_GROUPING}
+    return json.dumps(canonical_config(run.config), sort_keys=True, default=str)
+
+
+def canonical_config(config: dict) -> dict:
+    """A resolved train config without what only tells runs of one recipe apart: the seed, places on disk (the
+    run folder becomes ``<run>``), disabled blocks and options newer than some runs at their legacy value
+    (:data:`bevpr.config_legacy.LEGACY_VALUES`). Two runs of one recipe have equal canonical configs; results
+    grouping and the study recipe check (:mod:`bevpr.study.recipe`) both rest on it."""
+    run_dir = str((config.get("paths") or {}).get("output_dir") or "")
+    c = {k: v for k, v in config.items() if k not in IGNORED_FOR_GROUPING}
     c = _without_run_dir(c, run_dir)
     if isinstance(c.get("datamodule"), dict):
         c["datamodule"] = {k: v for k, v in c["datamodule"].items() if k not in ("seed", "data")}
@@ -113,7 +121,7 @@ def group_key(run: Run) -> str:
         c = _drop_at(c, path, lambda v: isinstance(v, dict) and not v.get("enabled", False))
     for key, legacy in LEGACY_VALUES.items():  # options newer than some runs, at the value of those runs
         c = _drop_at(c, tuple(key.split(".")), lambda v, d=legacy: v == d)
-    return json.dumps(c, sort_keys=True, default=str)
+    return c
 
 
 def _drop_at(c: dict, path: tuple[str, ...], drop) -> dict:

@@ -5,38 +5,23 @@ config, so a changed default (a new ``aggregator.centre``, a machine where ``pre
 differently) would silently give the remaining seeds of an arm another recipe than its finished seeds, and the
 study would compare runs that differ in more than their arm. Before a training starts,
 :func:`recipe_drift` composes its config as ``bevpr.train`` will (``precision`` resolved on this machine) and
-compares it with the ``config.yaml`` of the arm's runs already there (its own, when it resumes). Keys that
-name places on disk or depend on the seed are left out (:data:`IGNORED`).
+compares it with the ``config.yaml`` of the arm's runs already there (its own, when it resumes), both in the
+canonical form of results grouping (:func:`bevpr.reporting.runs.canonical_config`): the seed and places on
+disk are left out, and so are options newer than some runs at the value that reproduces those runs
+(:data:`bevpr.config_legacy.LEGACY_VALUES`). Any other key that differs, or is missing on one side, is
+reported.
 
 A study whose runs predate a change restates their values under ``pinned:`` (applied to its trainings, not
-part of the folder names). A key that an older config lacks (the option did not exist yet) matches only when
-:data:`bevpr.config_legacy.LEGACY_VALUES` records the value that does what the code did before the option existed, and the new config
-has that value; any other key missing on one side is reported.
+part of the folder names).
 """
 
 from __future__ import annotations
 
-import fnmatch
 from pathlib import Path
 
 import yaml
 
-from bevpr.config_legacy import LEGACY_VALUES
-
-# keys that differ between runs of one recipe: places on disk, the seed, how the run was started
-IGNORED = (
-    "seed",
-    "datamodule.seed",
-    "ckpt_path",
-    "paths.*",
-    "data.root",
-    "datamodule.data.root",
-    "trainer.default_root_dir",
-    "logger.save_dir",
-    "callbacks.*.dirpath",
-    "callbacks.*.output_dir",
-    "cpu_allocator",  # how freed memory is reused: speed and peak memory, not what is computed
-)
+from bevpr.reporting.runs import canonical_config
 
 
 def flatten(d: object, prefix: str = "") -> dict[str, object]:
@@ -51,10 +36,6 @@ def flatten(d: object, prefix: str = "") -> dict[str, object]:
         else:
             out[key] = v
     return out
-
-
-def _ignored(key: str) -> bool:
-    return any(fnmatch.fnmatchcase(key, pat) for pat in IGNORED)
 
 
 def compose_train_config(overrides: tuple[str, ...]) -> dict:
@@ -77,18 +58,11 @@ def compose_train_config(overrides: tuple[str, ...]) -> dict:
 
 
 def config_differences(new: dict, old: dict) -> list[str]:
-    """``key: <new> (now) vs <old>`` for every recipe key where two resolved configs differ (sorted)."""
-    a, b = flatten(new), flatten(old)
-    out = []
-    for key in sorted(set(a) | set(b)):
-        if _ignored(key):
-            continue
-        if key not in b and key in LEGACY_VALUES and a[key] == LEGACY_VALUES[key]:
-            continue  # a newer option, set to what the code did before it existed
-        va, vb = a.get(key, "<absent>"), b.get(key, "<absent>")
-        if va != vb:
-            out.append(f"{key}: {va!r} (now) vs {vb!r}")
-    return out
+    """``key: <new> (now) vs <old>`` for every key where two resolved train configs differ in their canonical
+    form (:func:`~bevpr.reporting.runs.canonical_config`), sorted."""
+    a, b = flatten(canonical_config(new)), flatten(canonical_config(old))
+    diffs = (k for k in sorted(set(a) | set(b)) if a.get(k, "<absent>") != b.get(k, "<absent>"))
+    return [f"{k}: {a.get(k, '<absent>')!r} (now) vs {b.get(k, '<absent>')!r}" for k in diffs]
 
 
 def reference_config(run_dir: Path) -> Path | None:
