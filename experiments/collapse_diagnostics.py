@@ -132,7 +132,6 @@ def main(argv: list[str] | None = None) -> int:
         if not p.is_file():
             print(f"{p}: no such checkpoint", file=sys.stderr)
             return 2
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     res = {
         "command": "python experiments/collapse_diagnostics.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "init": [init_state(s, list(args.overrides)) for s in args.init_seeds],
