@@ -24,7 +24,6 @@ from bevpr.data import keys
 from bevpr.data.augment import yaw_matrix
 from bevpr.data.datamodule import resolve_dataset_root
 from bevpr.data.files import atomic_write_text
-from bevpr.data.format import read_dataset
 from bevpr.localize import Localizer
 from bevpr.models.yaw import estimate_yaw
 
@@ -60,8 +59,7 @@ def main() -> None:
     root = resolve_dataset_root(data_cfg)
     db_name = data_cfg["test"]["database"]
     q_name = data_cfg["test"]["queries"][0]
-    sessions = read_dataset(root, [db_name, q_name])
-    ds = loc.dataset(root, db_name, args.region, sessions)
+    ds = loc.dataset(root, db_name, args.region)
     xy = ds.split.xy
     base, base_polar = embed_session(loc, ds, None)
     dist = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
@@ -96,7 +94,7 @@ def main() -> None:
             + (f", yaw-head error median {row['median_yaw_err_deg']:.2f} deg" if "median_yaw_err_deg" in row else "")
         )
     # real revisits: query frames within 2 m of a database frame, same vs opposite direction
-    qds = loc.dataset(root, q_name, args.region, sessions)
+    qds = loc.dataset(root, q_name, args.region)
     qdesc, _ = embed_session(loc, qds, None)
     qd = np.linalg.norm(qds.split.xy[:, None] - xy[None], axis=-1)
     j = qd.argmin(axis=1)
