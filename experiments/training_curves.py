@@ -21,7 +21,14 @@ from pathlib import Path
 
 from bevpr.data.files import atomic_write_text
 
-PER_STEP = ("train/triplet_loss", "train/yaw_loss", "train/pos_dist", "train/neg_dist", "train/active_triplets")
+PER_STEP = (
+    "train/triplet_loss",
+    "train/yaw_loss",
+    "train/pos_dist",
+    "train/neg_dist",
+    "train/active_triplets",
+    "train/grad_norm",
+)
 PER_EPOCH = ("train/loss_epoch", "val/R@1")
 
 

@@ -138,6 +138,15 @@ class PlaceRecognitionModule(L.LightningModule):
         )
         return loss
 
+    def on_before_optimizer_step(self, optimizer) -> None:
+        """Log ``train/grad_norm``: the total L2 norm of all gradients, before any clipping
+        (``trainer.gradient_clip_val``). Spikes of it are what clipping cuts (docs/design.md, "Gradient
+        clipping"). One fused norm over the parameters, well under 1% of a step."""
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        if grads:
+            norm = torch.nn.utils.get_total_norm(grads, norm_type=2.0)
+            self.log("train/grad_norm", norm.float(), on_step=True, on_epoch=False, batch_size=1)
+
     def _eval_step(self, batch: dict) -> dict:
         out = self.model(batch)
         res = {"descriptor": out["descriptor"].detach().float(), "index": batch[keys.INDEX]}
