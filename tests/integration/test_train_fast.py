@@ -12,6 +12,7 @@ import sys
 
 import lightning as L
 import pytest
+import torch
 from scipy.stats import binomtest
 
 from bevpr.data.inputs import build_datamodule
@@ -196,3 +197,38 @@ def test_multirun_one_folder_per_run_with_its_own_config(place_world, tmp_path):
     assert a == b and a.count("RUN") >= 3
     w1, w2 = (checkpoint(p / "checkpoints/last.ckpt")["state_dict"] for p in runs)
     assert any(not (w1[k] == w2[k]).all() for k in w1)
+
+
+@pytest.mark.parametrize("clip", [None, 1e-3])
+def test_grad_norm_is_logged_before_clipping_and_clipping_bounds_the_update(place_world, tmp_path, clip):
+    """One plain SGD step (lr 1, no momentum or decay): the update is the gradient, so its norm equals the logged
+    train/grad_norm without clipping, and equals gradient_clip_val with it while the logged norm stays the
+    unclipped one."""
+    out = tmp_path / "run"
+    rec = tmp_path / "update.pt"
+    cfg = _cfg(
+        place_world,
+        out,
+        "optimizer=sgd",
+        "optimizer.lr=1.0",
+        "optimizer.momentum=0.0",
+        "optimizer.nesterov=false",
+        "optimizer.weight_decay=0.0",
+        "scheduler=none",
+        "trainer.max_epochs=1",
+        "trainer.log_every_n_steps=1",
+        f"trainer.gradient_clip_val={clip if clip is not None else 'null'}",
+        "test_after_fit=false",
+        "+callbacks.record._target_=tests.fixtures.training.RecordFirstUpdate",
+        f"+callbacks.record.path={rec}",
+    )
+    run_training(cfg)
+    upd = torch.load(rec, weights_only=True)
+    step = torch.sqrt(sum(((upd["after"][k] - upd["before"][k]).double() ** 2).sum() for k in upd["before"]))
+    (first_step, grad_norm), *_ = tb_scalars(out, "train/grad_norm")
+    assert first_step == 0
+    if clip is None:
+        assert step.item() == pytest.approx(grad_norm, rel=1e-4)
+    else:
+        assert grad_norm > 100 * clip  # the logged norm is the gradient's, not the clipped one
+        assert step.item() == pytest.approx(clip, rel=1e-3)
