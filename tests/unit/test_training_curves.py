@@ -42,3 +42,32 @@ def test_a_folder_without_event_files_is_named_in_the_error(tmp_path):
     (tmp_path / "run" / "tensorboard").mkdir(parents=True)
     with pytest.raises(SystemExit, match="run/tensorboard: no TensorBoard event files"):
         _module().main([str(tmp_path / "run")])
+
+
+def test_run_summaries_reads_overrides_val_counts_and_the_gradient_norm_range(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    spec = importlib.util.spec_from_file_location("run_summaries", ROOT / "experiments" / "run_summaries.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    run = tmp_path / "s2"
+    (run / ".hydra").mkdir(parents=True)
+    (run / ".hydra" / "overrides.yaml").write_text("- seed=2\n- hydra.run.dir=/x\n- trainer.gradient_clip_val=1.0\n")
+    (run / "train.log").write_text(
+        "[..][bevpr.evaluation.callbacks][INFO] - val recall (1.6s): query: R@1 71/219\n"
+        "[..][bevpr.evaluation.callbacks][INFO] - test recall (0.1s): query: R@1 244/686\n"
+        "[..][bevpr.evaluation.callbacks][INFO] - val recall (3.9s): query: R@1 122/219\n"
+    )
+    writer = SummaryWriter(str(run / "tensorboard"))
+    for step, g in enumerate([27.0, 3.5, 9.0]):
+        writer.add_scalar("train/grad_norm", g, step)
+    writer.add_scalar("train/loss_epoch", 0.5, 2)
+    writer.close()
+    assert mod.main([str(run), "--out", str(tmp_path / "out.json")]) == 0
+    doc = json.loads((tmp_path / "out.json").read_text())
+    (r,) = doc["runs"]
+    assert r["overrides"] == ["seed=2", "trainer.gradient_clip_val=1.0"]  # hydra.* left out
+    assert r["val_R@1"] == [[71, 219], [122, 219]]  # val lines only, in order
+    assert r["grad_norm"]["min"] == 3.5 and r["grad_norm"]["max"] == 27.0 and r["grad_norm"]["logged_steps"] == 3
+    with pytest.raises(SystemExit, match="overrides.yaml: missing"):
+        mod.main([str(tmp_path / "empty"), "--out", str(tmp_path / "x.json")])
