@@ -7,8 +7,8 @@ question: >
   Context (LiDAR) stand against the BEV-DFT models on the same queries?
 seeds: [0, 1, 2]
 common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
-pinned: [model.spectrum_centring=false, precision=bf16-mixed]   # what every run here was trained with (before
-                        # spectrum centring; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
+pinned: [model.spectrum_centring=false, precision=bf16-mixed, trainer.gradient_clip_val=null]   # what every run here was trained with (before
+                        # spectrum centring and gradient clipping; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
 arms:
   # NetVLAD with random unit clusters (aggregator.init=random, the default), and with its clusters and sharpness
   # from k-means of the features of training batches (as the NetVLAD paper, whose backbone is pretrained)

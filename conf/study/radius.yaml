@@ -6,8 +6,8 @@ paper: "figure Recall@5 vs. Revisit Criteria"
 question: How does R@5 grow with the revisit radius (the distance under which a retrieved place counts as correct)?
 seeds: [0, 1, 2]
 common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
-pinned: [model.spectrum_centring=false, precision=bf16-mixed]   # what every run here was trained with (before
-                        # spectrum centring; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
+pinned: [model.spectrum_centring=false, precision=bf16-mixed, trainer.gradient_clip_val=null]   # what every run here was trained with (before
+                        # spectrum centring and gradient clipping; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
 arms:
   pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
   vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 9.5, cost: "estimate (step CPU within 10% of deformable, docs/performance.md)"}

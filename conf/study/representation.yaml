@@ -7,8 +7,8 @@ question: >
   58.7, BEV-GeM 63.6, BEV-DFT 81.3; fusion 77.8 / 81.5 / 91.6.
 seeds: [0, 1, 2]
 common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
-pinned: [model.spectrum_centring=false, precision=bf16-mixed]   # what every run here was trained with (before
-                        # spectrum centring; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
+pinned: [model.spectrum_centring=false, precision=bf16-mixed, trainer.gradient_clip_val=null]   # what every run here was trained with (before
+                        # spectrum centring and gradient clipping; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
 arms:
   pano_gem_rgb: {train: [+experiment=table1_panorama_rgb], minutes: 5}
   bev_gem_rgb: {train: [+experiment=table1_bev_rgb_gem], minutes: 6.5}

@@ -11,8 +11,8 @@ question: >
   model trained on that rig with the models trained on the others, on the same queries.
 seeds: [0, 1, 2]
 common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (1363 test frames: 1.7 GB, fusion 3.3 GB; 1024 dropped them)
-pinned: [model.spectrum_centring=false, precision=bf16-mixed]   # what every run here was trained with (before
-                        # spectrum centring; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
+pinned: [model.spectrum_centring=false, precision=bf16-mixed, trainer.gradient_clip_val=null]   # what every run here was trained with (before
+                        # spectrum centring and gradient clipping; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
 arms:
   vanilla_rgb: {train: [+experiment=table2_vanilla_rgb], minutes: 9.5, cost: "estimate (step CPU within 10% of deformable, docs/performance.md)"}
   vanilla_nclt_like: {train: [+experiment=table2_vanilla_rgb, data.rig=nclt_like], minutes: 18}

@@ -12,8 +12,8 @@ question: >
   91.6 vs 92.8 (vanilla better) R@1 on NCLT.
 seeds: [0, 1, 2]
 common: [callbacks.recall.max_polar_mb=4096]   # keep the test's polar BEVs for the yaw error (as vanilla_vs_deformable)
-pinned: [model.spectrum_centring=false, precision=bf16-mixed]   # what every run here was trained with (before
-                        # spectrum centring; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
+pinned: [model.spectrum_centring=false, precision=bf16-mixed, trainer.gradient_clip_val=null]   # what every run here was trained with (before
+                        # spectrum centring and gradient clipping; bf16 CPUs); not part of the run folders' names (bevpr.study.recipe)
 arms:
   vanilla_rgb_12ep: {train: [+experiment=table2_vanilla_rgb, trainer.max_epochs=12], minutes: 36}
   deformable_rgb_12ep: {train: [+experiment=table2_deformable_rgb, trainer.max_epochs=12], minutes: 22.4, cost: "measured (training_length seed 0, alone: 22.4 min)"}

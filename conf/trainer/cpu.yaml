@@ -12,7 +12,8 @@ check_val_every_n_epoch: 1
 use_distributed_sampler: false   # the pair sampler shards itself; eval loaders use DistributedSampler
 deterministic: false
 benchmark: false
-gradient_clip_val: null
+gradient_clip_val: 1.0           # total-norm clipping of every step's gradient (docs/design.md "Gradient clipping");
+                                 # null: none, as in the paper and in every study (they pin it)
 limit_train_batches: null
 limit_val_batches: null
 limit_test_batches: null

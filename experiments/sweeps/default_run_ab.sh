@@ -1,5 +1,5 @@
 #!/bin/bash
-# Shared by the A/B sweeps of the default run (precision_ab.sh, centring_ab.sh): source it, then call
+# Shared by the A/B sweeps of the default run (precision_ab.sh, centring_ab.sh, clip_ab.sh): source it, then call
 #   ab_sweep NAME "ARM_A OVERRIDES_A..." "ARM_B OVERRIDES_B..." [extra train overrides]
 # For each seed of $SEEDS both arms run `python -m bevpr.train OVERRIDES seed=S [extra]` on this tree, B first on
 # even seeds and A first on odd ones. Each run: a GEMM speed probe before and after, /usr/bin/time, then its files

@@ -41,6 +41,9 @@ def _cfg(data_root, out, *extra):
         f"paths.root={out.parent}",
         "callbacks.recall.grid_queries=2",
         "precision=32-true",  # pinned: the recall thresholds below were set on fp32 runs (bf16 has its own tests)
+        # pinned too: set on unclipped runs. On 16 queries the count is seed-noisy either way (unclipped seeds 0-2:
+        # 8, 4, 7 of 16; clipped at 1.0: 4, 5, 6), so the test keeps the run it was calibrated on.
+        "trainer.gradient_clip_val=null",
         *extra,
     )
 
