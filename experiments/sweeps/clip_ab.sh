@@ -6,8 +6,10 @@
 # comparison: experiments/results/clip_ab_quality.json (clip1 - noclip). The run, archive and resume rules are
 # default_run_ab.sh's: an arm/seed already archived is not rerun. Commits nothing.
 # Usage: experiments/sweeps/clip_ab.sh [extra train overrides]     (run from the repository root)
+# Another model: NAME=clip_ab_vanilla SEEDS=0 experiments/sweeps/clip_ab.sh encoder=vanilla (archive and json under NAME).
 set -u
 SEEDS=${SEEDS:-"2 0 1 3 4 5"}
 PRECISION=${PRECISION:-auto}
+NAME=${NAME:-clip_ab}
 source "$(dirname "$0")/default_run_ab.sh"
-ab_sweep clip_ab "clip1 trainer.gradient_clip_val=1.0" "noclip trainer.gradient_clip_val=null" precision=$PRECISION "$@"
+ab_sweep "$NAME" "clip1 trainer.gradient_clip_val=1.0" "noclip trainer.gradient_clip_val=null" precision=$PRECISION "$@"
