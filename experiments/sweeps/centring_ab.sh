@@ -10,4 +10,6 @@ set -u
 SEEDS=${SEEDS:-"4 3 0 1 2"}
 PRECISION=${PRECISION:-auto}
 source "$(dirname "$0")/default_run_ab.sh"
-ab_sweep centring_ab "centred aggregator.centre=true" "uncentred aggregator.centre=false" precision=$PRECISION "$@"
+# its archive was trained before gradient clipping: more seeds keep that (pinned)
+ab_sweep centring_ab "centred aggregator.centre=true" "uncentred aggregator.centre=false" precision=$PRECISION \
+  trainer.gradient_clip_val=null "$@"
