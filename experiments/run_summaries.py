@@ -12,24 +12,17 @@ clipping").
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import re
 import sys
 from pathlib import Path
 
 import yaml
+from training_curves import read_curves  # the sibling script (experiments/ is on sys.path when run as a script)
 
 from bevpr.data.files import atomic_write_text
 
 VAL_LINE = re.compile(r"val recall .*?R@1 (\d+)/(\d+)")
-
-
-def _curves_module():
-    spec = importlib.util.spec_from_file_location("training_curves", Path(__file__).with_name("training_curves.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def summarize(run: Path) -> dict:
@@ -41,7 +34,7 @@ def summarize(run: Path) -> dict:
             raise SystemExit(f"{f}: missing (is {run} a bevpr.train run folder?)")
     overrides = yaml.safe_load(overrides_file.read_text()) or []
     val = [[int(k), int(n)] for k, n in VAL_LINE.findall(log.read_text())]
-    curves = _curves_module().read_curves(run)
+    curves = read_curves(run)
     res = {
         "run": run.name,
         "overrides": [o for o in overrides if not o.startswith("hydra.")],

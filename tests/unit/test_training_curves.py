@@ -44,9 +44,10 @@ def test_a_folder_without_event_files_is_named_in_the_error(tmp_path):
         _module().main([str(tmp_path / "run")])
 
 
-def test_run_summaries_reads_overrides_val_counts_and_the_gradient_norm_range(tmp_path):
+def test_run_summaries_reads_overrides_val_counts_and_the_gradient_norm_range(tmp_path, monkeypatch):
     from torch.utils.tensorboard import SummaryWriter
 
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))  # as when run as a script: its sibling imports resolve
     spec = importlib.util.spec_from_file_location("run_summaries", ROOT / "experiments" / "run_summaries.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
