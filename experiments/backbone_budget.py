@@ -9,6 +9,16 @@ goes on where it stopped. At the end (and after each seed pair) it prints, per s
 test on the same val queries (``bevpr.evaluation.statistics.mcnemar_exact``) and writes the summary
 next to the results file (``<results>.summary.json``).
 
+Resuming never mixes recipes: before any training starts, each backbone's planned run is composed as
+``bevpr.train`` will run it here (``precision`` resolved on this machine) and compared with the
+``config.yaml`` of that backbone's first run already in the results file (:func:`bevpr.study.recipe.config_differences`:
+seed and paths left out). A changed default since those runs (gradient clipping, spectrum centring, another
+CPU's ``precision=auto``) stops the script with the differing keys; restate their values with ``--override``.
+Each finished run's ``config.yaml`` and ``train.log`` are archived under ``--archive/<backbone>-seed<S>/``.
+The committed runs (``experiments/results/backbone_budget.jsonl``) predate the clipping and centring defaults
+and ran in bf16: ``--override trainer.gradient_clip_val=null model.spectrum_centring=false precision=bf16-mixed``
+reproduces their recipe.
+
 Equal wall time is only fair on an otherwise idle machine: the CPU seconds of each run are recorded
 too, with the load average.
 
@@ -21,6 +31,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -56,11 +67,53 @@ def done_runs(path: Path) -> dict[tuple[int, str], dict]:
     return out
 
 
+def train_overrides(backbone: str, seed: int, args) -> list[str]:
+    """The ``bevpr.train`` overrides of one run (without ``hydra.run.dir``)."""
+    return [f"backbone={backbone}", f"seed={seed}", f"trainer.max_time={args.max_time}", "trainer.max_epochs=1000",
+            "test_after_fit=false", *args.override]  # fmt: skip
+
+
+def reference_config(rows: dict[tuple[int, str], dict], backbone: str, archive: Path) -> Path | None:
+    """The config.yaml of ``backbone``'s first finished run (lowest seed): its run folder's, else the archived copy
+    ``archive/<backbone>-seed<S>/config.yaml``; None when there is no finished run or neither file exists."""
+    for seed, name in sorted(rows):
+        if name != backbone:
+            continue
+        for path in (Path(rows[seed, name]["run_dir"]) / "config.yaml", archive / f"{name}-seed{seed}" / "config.yaml"):
+            if path.is_file():
+                return path
+    return None
+
+
+def recipe_drift(rows: dict[tuple[int, str], dict], backbone: str, seed: int, args) -> list[str]:
+    """``<reference config>: key: <now> (now) vs <then>`` for every recipe key where the planned run of
+    (``backbone``, ``seed``) would differ from the runs of that backbone already in the results; empty if none."""
+    import yaml
+
+    from bevpr.study.recipe import compose_train_config, config_differences
+
+    ref = reference_config(rows, backbone, args.archive)
+    if ref is None:
+        return []
+    old = yaml.safe_load(ref.read_text()) or {}
+    new = compose_train_config(tuple(train_overrides(backbone, seed, args)))
+    return [f"{ref}: {d}" for d in config_differences(new, old)]
+
+
+def archive_run(run_dir: Path, dest: Path) -> None:
+    """Copy the run's config.yaml and train.log to ``dest`` (each through a temporary file and a rename)."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("config.yaml", "train.log"):
+        if (run_dir / name).is_file():
+            tmp = dest / f".{name}.tmp"
+            shutil.copyfile(run_dir / name, tmp)
+            os.replace(tmp, dest / name)
+
+
 def run_one(backbone: str, seed: int, args) -> dict:
     run_dir = args.root / f"{backbone}-seed{seed}"
     py = sys.executable
-    train = [py, "-m", "bevpr.train", f"backbone={backbone}", f"seed={seed}", f"trainer.max_time={args.max_time}",
-             "trainer.max_epochs=1000", "test_after_fit=false", f"hydra.run.dir={run_dir}", *args.override]  # fmt: skip
+    train = [py, "-m", "bevpr.train", *train_overrides(backbone, seed, args), f"hydra.run.dir={run_dir}"]
     evaluate = [py, "-m", "bevpr.evaluate", f"ckpt_path={run_dir}/checkpoints/best.ckpt", "split=val",
                 f"hydra.run.dir={run_dir}/val"]  # fmt: skip
     load0 = os.getloadavg()
@@ -116,15 +169,30 @@ def main(argv=None) -> int:
     p.add_argument("--override", nargs="*", default=[], help="extra train overrides (e.g. a data world)")
     p.add_argument("--root", type=Path, default=ROOT / "outputs" / "backbone_budget")
     p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "backbone_budget.jsonl")
+    p.add_argument("--archive", type=Path, default=None,
+                   help="where each run's config.yaml and train.log are kept (default: "
+                        "experiments/results/runs/<results file's stem>)")  # fmt: skip
     args = p.parse_args(argv)
+    if args.archive is None:
+        args.archive = ROOT / "experiments" / "results" / "runs" / args.results.stem
     args.results.parent.mkdir(parents=True, exist_ok=True)
     a, b = args.backbones
+    rows = done_runs(args.results)
+    todo = [(seed, name) for seed in args.seeds for name in (a, b) if (seed, name) not in rows]
+    drift = [line for name in dict.fromkeys(n for _, n in todo)
+             for line in recipe_drift(rows, name, next(s for s, n in todo if n == name), args)]  # fmt: skip
+    if drift:
+        print(f"{args.results}: the runs to add would train another recipe than the runs already there:\n  "
+              + "\n  ".join(drift) + "\nrestate the earlier values with --override key=value (or use a new "
+              "--results file); nothing was trained", file=sys.stderr)  # fmt: skip
+        return 2
     for seed in args.seeds:
         for name in (a, b):
             if (seed, name) in done_runs(args.results):
                 print(f"seed {seed} {name}: already in {args.results}, skipped")
                 continue
             row = run_one(name, seed, args)
+            archive_run(Path(row["run_dir"]), args.archive / f"{name}-seed{seed}")
             with open(args.results, "a") as f:  # one line per finished run: resumable
                 f.write(json.dumps(row) + "\n")
             print(f"seed {seed} {name}: val R@1 {row['val_R@1_k']}/{row['val_R@1_n']} ({row['train_wall_s']:.0f} s)")
