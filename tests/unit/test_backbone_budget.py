@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import yaml
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.fixtures.scripts import load_experiment
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("backbone_budget", ROOT / "experiments" / "backbone_budget.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_experiment("backbone_budget")
 
 
 def _finished_study(tmp_path: Path, overrides: tuple[str, ...]) -> Path:

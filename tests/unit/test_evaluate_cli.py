@@ -164,10 +164,9 @@ def test_benchmark_suites_and_run(ckpt, tmp_path):
 
 
 def test_naive_baseline_runs_on_the_evaluation_split(ckpt, tmp_path):
-    import sys
+    from tests.fixtures.scripts import load_experiment
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "experiments"))
-    import naive_baseline
+    naive_baseline = load_experiment("naive_baseline")
 
     from bevpr.reporting.compare import compare_runs
     from bevpr.reporting.results import read_results

@@ -127,14 +127,10 @@ def test_repository_readme_tables_are_up_to_date():
 
 
 def test_repository_performance_doc_tables_are_up_to_date():
-    import importlib.util
-    from pathlib import Path
+    from tests.fixtures.scripts import EXPERIMENTS, load_experiment
 
-    root = Path(__file__).resolve().parents[2]
-    spec = importlib.util.spec_from_file_location("performance_tables", root / "experiments" / "performance_tables.py")
-    tables = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tables)
-    assert tables.main([str(root / "docs" / "performance.md"), "--check"]) == 0, (
+    tables = load_experiment("performance_tables")
+    assert tables.main([str(EXPERIMENTS.parent / "docs" / "performance.md"), "--check"]) == 0, (
         "run python experiments/performance_tables.py"
     )
 

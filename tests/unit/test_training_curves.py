@@ -2,20 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.fixtures.scripts import load_experiment
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("training_curves", ROOT / "experiments" / "training_curves.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_experiment("training_curves")
 
 
 def test_epoch_means_split_the_steps_at_the_epoch_ends(tmp_path):
@@ -44,13 +39,10 @@ def test_a_folder_without_event_files_is_named_in_the_error(tmp_path):
         _module().main([str(tmp_path / "run")])
 
 
-def test_run_summaries_reads_overrides_val_counts_and_the_gradient_norm_range(tmp_path, monkeypatch):
+def test_run_summaries_reads_overrides_val_counts_and_the_gradient_norm_range(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 
-    monkeypatch.syspath_prepend(str(ROOT / "experiments"))  # as when run as a script: its sibling imports resolve
-    spec = importlib.util.spec_from_file_location("run_summaries", ROOT / "experiments" / "run_summaries.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_experiment("run_summaries")  # imports its sibling training_curves.py, as when run as a script
     run = tmp_path / "s2"
     (run / ".hydra").mkdir(parents=True)
     (run / ".hydra" / "overrides.yaml").write_text("- seed=2\n- hydra.run.dir=/x\n- trainer.gradient_clip_val=1.0\n")
