@@ -7,6 +7,8 @@
 # default_run_ab.sh's: an arm/seed already archived is not rerun. Commits nothing.
 # Usage: experiments/sweeps/clip_ab.sh [extra train overrides]     (run from the repository root)
 # Another model: NAME=clip_ab_vanilla SEEDS=0 experiments/sweeps/clip_ab.sh encoder=vanilla (archive and json under NAME).
+# The archives of other models: clip_ab_vanilla (encoder=vanilla, seeds 0-2), clip_ab_fusion (fusion=lidar, 0-2),
+# clip_ab_panorama (encoder=panorama, 0-5), clip_ab_bev_gem (aggregator=gem, 0-2).
 set -u
 SEEDS=${SEEDS:-"2 0 1 3 4 5"}
 PRECISION=${PRECISION:-auto}
