@@ -58,7 +58,11 @@ def test_restating_the_earlier_value_or_a_new_budget_is_what_the_check_sees(tmp_
         archive = tmp_path / "archive"
 
     assert mod.recipe_drift(rows, "tiny", 1, Args) == []  # pinned: seed 1 may join
-    assert mod.recipe_drift(rows, "resnet18", 1, Args) == []  # no resnet18 run yet: nothing to match
+    assert mod.recipe_drift(rows, "resnet18", 0, Args) == []  # no resnet18 run yet: held to tiny's but the backbone
+    Args.override = []
+    (line,) = mod.recipe_drift(rows, "resnet18", 0, Args)  # its pair partner was unclipped: so must it be
+    assert line.endswith("trainer.gradient_clip_val: 1.0 (now) vs None") and "tiny-seed0/config.yaml" in line
+    Args.override = ["trainer.gradient_clip_val=null"]
     Args.max_time = "00:00:05:00"
     (line,) = mod.recipe_drift(rows, "tiny", 1, Args)
     assert line.endswith("trainer.max_time: '00:00:05:00' (now) vs '00:00:04:00'")
