@@ -12,8 +12,9 @@ next to the results file (``<results>.summary.json``).
 Resuming never mixes recipes: before any training starts, each backbone's planned run is composed as
 ``bevpr.train`` will run it here (``precision`` resolved on this machine) and compared with the
 ``config.yaml`` of that backbone's first run already in the results file, or of the other backbone's where it has
-none yet, all but the ``backbone.*`` keys (:func:`bevpr.study.recipe.config_differences`: seed and paths left out). A changed default since those runs (gradient clipping, spectrum centring, another
-CPU's ``precision=auto``) stops the script with the differing keys; restate their values with ``--override``.
+none yet, all but the ``backbone.*`` keys (:func:`bevpr.study.recipe.drift_from`: seed and paths left out). A
+changed default since those runs (gradient clipping, spectrum centring, another CPU's ``precision=auto``) stops
+the script with the differing keys; restate their values with ``--override``.
 Each finished run's ``config.yaml`` and ``train.log`` are archived under ``--archive/<backbone>-seed<S>/``.
 The committed runs (``experiments/results/backbone_budget.jsonl``) predate the clipping and centring defaults
 and ran in bf16: ``--override trainer.gradient_clip_val=null model.spectrum_centring=false precision=bf16-mixed``
@@ -90,21 +91,15 @@ def recipe_drift(rows: dict[tuple[int, str], dict], backbone: str, seed: int, ar
     (``backbone``, ``seed``) would differ from the runs already in the results; empty if none. The reference is
     that backbone's first finished run; a backbone with none yet is held to the other backbone's runs, all but
     the ``backbone.*`` keys (the two arms of a pair must differ in the backbone only)."""
-    import yaml
+    from bevpr.study.recipe import drift_from
 
-    from bevpr.study.recipe import compose_train_config, config_differences
-
+    overrides = tuple(train_overrides(backbone, seed, args))
     ref = reference_config(rows, backbone, args.archive)
-    own_arm = ref is not None
-    if ref is None:
-        others = sorted({name for _, name in rows if name != backbone})
-        ref = next((r for r in (reference_config(rows, o, args.archive) for o in others) if r), None)
-    if ref is None:
-        return []
-    old = yaml.safe_load(ref.read_text()) or {}
-    new = compose_train_config(tuple(train_overrides(backbone, seed, args)))
-    diffs = [d for d in config_differences(new, old) if own_arm or not d.startswith("backbone.")]
-    return [f"{ref}: {d}" for d in diffs]
+    if ref is not None:
+        return drift_from(ref, overrides)
+    others = sorted({name for _, name in rows if name != backbone})
+    ref = next((r for r in (reference_config(rows, o, args.archive) for o in others) if r), None)
+    return [] if ref is None else drift_from(ref, overrides, ignore=("backbone.",))
 
 
 def archive_run(run_dir: Path, dest: Path) -> None:

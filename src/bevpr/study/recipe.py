@@ -76,14 +76,20 @@ def reference_config(run_dir: Path) -> Path | None:
     return (done or siblings or [None])[0]
 
 
-def recipe_drift(run_dir: Path, overrides: tuple[str, ...]) -> list[str]:
-    """Why a training with ``overrides`` must not start in ``run_dir`` (empty: it may). Each line names the
-    reference config and one differing key."""
-    ref = reference_config(run_dir)
-    if ref is None:
-        return []
+def drift_from(ref: Path, overrides: tuple[str, ...], ignore: tuple[str, ...] = ()) -> list[str]:
+    """``<ref>: <difference>`` for every key where ``python -m bevpr.train <overrides>`` (composed here) differs
+    from the run config ``ref`` (a ``config.yaml``), leaving out keys that start with a prefix in ``ignore``
+    (e.g. ``("backbone.",)`` where two arms differ by design). An unreadable ``ref`` is one line saying so."""
     try:
         old = yaml.safe_load(ref.read_text()) or {}
     except yaml.YAMLError as e:
         return [f"{ref}: not valid YAML ({e}); move the folder aside to retrain it"]
-    return [f"{ref}: {d}" for d in config_differences(compose_train_config(overrides), old)]
+    diffs = config_differences(compose_train_config(overrides), old)
+    return [f"{ref}: {d}" for d in diffs if not d.startswith(ignore)]
+
+
+def recipe_drift(run_dir: Path, overrides: tuple[str, ...]) -> list[str]:
+    """Why a training with ``overrides`` must not start in ``run_dir`` (empty: it may). Each line names the
+    reference config and one differing key."""
+    ref = reference_config(run_dir)
+    return [] if ref is None else drift_from(ref, overrides)
