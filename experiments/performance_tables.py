@@ -8,7 +8,8 @@ Each table sits between ``<!-- perf: NAME -->`` and ``<!-- /perf -->``; NAME is 
 cpu_allocator_train.json), ``train_step_round3`` (train_step_round3_{before,after}.json), ``bench_bev_round3``
 (bench_bev_round3_{before,after}.json), ``make_train_ab`` (make_train_ab.json and make_train_ab_seed*.json),
 ``speed_probe`` (speed_probe_*.json), ``precision_ab`` (precision_ab_quality.json and the runs archived under
-runs/precision_ab). A missing results file renders as a line saying so.
+runs/precision_ab), ``allocator_test_phase`` (runs/allocator_test_phase/*/summary.json). A missing results file
+renders as a line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
 """
@@ -339,12 +340,35 @@ def precision_ab() -> str:
     return "\n".join(lines) + "\n"
 
 
+def allocator_test_phase() -> str:
+    """runs/allocator_test_phase/*/summary.json (experiments/sweeps/allocator_test_phase.sh): what bevpr.train does
+    to the allocator before its test, per max_polar_mb and mode, with the test phase's time over trim's."""
+    runs = RES / "runs" / "allocator_test_phase"
+    docs = [json.loads(f.read_text()) for f in sorted(runs.glob("*/summary.json"))]
+    if not docs:
+        return "(no experiments/results/runs/allocator_test_phase/*/summary.json)\n"
+    order = {"trim": 0, "thresholds128k": 1, "keep": 2}
+    docs.sort(key=lambda d: (d["mode"] != "train", d["max_polar_mb"], order.get(d["variant"], 9)))
+    trim = {(d["mode"], d["max_polar_mb"]): d["test_phase_s"] for d in docs if d["variant"] == "trim"}
+    commits = sorted({d["commit"] for d in docs})
+    lines = [f"Vanilla + `fusion=lidar`, seed 0; commit {', '.join(commits)}; one run per row, one at a time.\n",
+             "| mode | max_polar_mb | before the test | test phase s | over trim | wall s | system CPU s | peak RSS GB "
+             "| training steps s | test R@1 |", "|" + "---|" * 10]  # fmt: skip
+    for d in docs:
+        t = trim.get((d["mode"], d["max_polar_mb"]))
+        over = f"{d['test_phase_s'] / t:.2f}" if t else ""
+        steps = "" if d["train_steps_s"] is None else f"{d['train_steps_s']:.0f}"
+        lines.append(f"| {d['mode']} | {d['max_polar_mb']} | {d['variant']} | {d['test_phase_s']:.0f} | {over} | "
+                     f"{d['wall_s']:.0f} | {d['system_s']:.0f} | {d['peak_rss_gb']:.2f} | {steps} | {d['test_recall']} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
 RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": backbone_budget,
           "precision_agreement": precision_agreement, "cpu_allocator": cpu_allocator,
           "train_step_round3": lambda: train_step(("round3_before", "round3_after")),
           "bench_bev_round3": lambda: bench_bev("bench_bev_round3_before.json") + "\n" + bench_bev("bench_bev_round3_after.json"),
           "make_train_ab": make_train_ab, "speed_probe": speed_probe,
-          "precision_ab": precision_ab}  # fmt: skip
+          "precision_ab": precision_ab, "allocator_test_phase": allocator_test_phase}  # fmt: skip
 
 
 def main(argv=None) -> int:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import logging
+import os
 import platform
 
 from bevpr.errors import ConfigError
@@ -45,8 +46,6 @@ def _set_thresholds(nbytes: int) -> tuple[str | None, bool]:
         return libc_name or "unknown C library", False
     libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
     ok = libc.mallopt(_M_MMAP_THRESHOLD, nbytes) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, nbytes) == 1
-    if nbytes < REUSE_BYTES:  # going back to small thresholds: also return what the heap holds free now
-        libc.malloc_trim(0)
     return None, ok
 
 
@@ -71,22 +70,34 @@ def configure_cpu_allocator(mode: str | None) -> str:
     )
 
 
-# glibc's static defaults (malloc.h: DEFAULT_MMAP_THRESHOLD_MIN, DEFAULT_TRIM_THRESHOLD)
-_GLIBC_DEFAULT_BYTES = 128 * 1024
+def _resident_bytes() -> int | None:
+    """This process's resident memory now (``/proc/self/statm``), or None where that file does not exist."""
+    try:
+        return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def release_for_inference() -> str:
-    """After training with ``reuse``: give the heap's free memory back (``malloc_trim``) and serve large blocks
-    with ``mmap`` again for what follows (the test). Under ``reuse`` the test of a fusion training grew the
-    process from 5 to 17.6 GB resident (a resumed run that only tested reached 15.9 GB too), while with this
-    call the same run peaked at 8.7 GB; a fresh ``bevpr.evaluate`` of the checkpoint peaks at 7.3 GB. Which
-    allocations the heap failed to reuse was not traced. Inference allocates a few large blocks per batch,
-    so the page faults ``reuse`` avoids cost little there. Returns what was done, for the log; a no-op off
-    glibc."""
-    other, _ = _set_thresholds(_GLIBC_DEFAULT_BYTES)
-    if other is not None:
-        return f"cpu_allocator: not glibc ({other}); nothing to release"
-    return "cpu_allocator: heap trimmed and glibc's mmap / trim thresholds (128 KiB) set for the test"
+    """After training with ``reuse``: give the heap's free memory back to the system (``malloc_trim(0)``: the
+    free top of the heap and, since glibc 2.8, the free pages inside it), keeping ``reuse``'s thresholds, so the
+    test still reuses its own freed blocks instead of page-faulting a fresh ``mmap`` for each one. Returns what
+    was done, for the log; a no-op off glibc.
+
+    Why trim and keep (docs/performance.md, "The CPU allocator"): setting glibc's 128 KiB thresholds back for
+    the test, as this call did until 2026-12-22, made the test page-fault every large temporary again and cost
+    a vanilla fusion run's test 96 s against 79 s with trim only, for 0.1 GB less peak memory. The heap growth
+    it was added against (17.6 GB in a test that kept the polar BEVs) was measured while the recall callback
+    still kept them as per-batch chunks plus their concatenation; with its single buffer, the same test under
+    trim only peaked at 8.0 GB."""
+    libc_name, _ = platform.libc_ver()
+    if libc_name != "glibc":
+        return f"cpu_allocator: not glibc ({libc_name or 'unknown C library'}); nothing to release"
+    before = _resident_bytes()
+    ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim(0)
+    after = _resident_bytes()
+    freed = "" if before is None or after is None else f": resident {before / 2**30:.2f} -> {after / 2**30:.2f} GB"
+    return f"cpu_allocator: heap trimmed for the test{freed} (reuse thresholds kept)"
 
 
 def apply_from_config(cfg) -> str:

@@ -58,48 +58,49 @@ def test_reuse_removes_the_page_faults_of_reallocated_large_tensors():
     assert "glibc keeps freed blocks" in reuse["msg"]
 
 
-# glibc's own accounting (mallinfo2: bytes in mmapped blocks) of a fresh 256 MB tensor, larger than any free chunk
-# the probe's heap holds: the heap serves it under reuse (threshold 1 GiB), a new mmap serves it after release
-_MMAP_PROBE = textwrap.dedent(
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt thresholds are glibc's")
+def test_reuse_still_holds_after_release_for_inference():
+    """What train.py does before the test: the test's own large temporaries are still reused from the heap
+    (few page faults, as under plain reuse), not mapped afresh for every batch."""
+    system, released = _faults("system"), _faults("reuse+release")
+    assert released["faults"] < 0.25 * system["faults"], (released, system)
+    assert "heap trimmed for the test" in released["msg"] and "reuse thresholds kept" in released["msg"]
+
+
+# A training's freed working set (3 x 256 MB, touched, so resident; under the 1 GiB trim threshold, so reuse keeps
+# it in the heap), then the resident size read from /proc/self/statm, with or without release_for_inference
+_TRIM_PROBE = textwrap.dedent(
     """
-    import ctypes, json, sys, torch
+    import json, os, sys, torch
     from bevpr.allocator import configure_cpu_allocator, release_for_inference
 
-    class MallInfo2(ctypes.Structure):
-        _fields_ = [(n, ctypes.c_size_t) for n in
-                    ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
-                     "keepcost")]
+    def resident():
+        return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
-    libc = ctypes.CDLL("libc.so.6")
-    libc.mallinfo2.restype = MallInfo2
-    msg = configure_cpu_allocator("reuse")
-    x = torch.randn(16, 128, 40, 120)
-    for _ in range(3):  # a training's worth of large temporaries first
-        (x * 2.0).sum()
-    if sys.argv[1] == "release":
-        msg = release_for_inference()
-    before = libc.mallinfo2().hblkhd
-    big = torch.empty(64 * 2**20)  # 256 MB
-    print(json.dumps({"mmapped_bytes": libc.mallinfo2().hblkhd - before, "msg": msg}))
+    configure_cpu_allocator("reuse")
+    blocks = [torch.ones(64 * 2**20) for _ in range(3)]
+    held = resident()
+    del blocks
+    msg = release_for_inference() if sys.argv[1] == "release" else ""
+    print(json.dumps({"held": held, "after": resident(), "msg": msg}))
     """
 )
 
 
-@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt thresholds are glibc's")
-def test_release_for_inference_maps_large_blocks_again():
-    """After ``release_for_inference`` a large new block is a fresh mmap again (returned to the system when freed),
-    not heap growth, so inference after a training no longer grows the training's heap. Checked with glibc's
-    accounting of mmapped bytes, not page-fault counts (those vary with the kernel's state)."""
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="malloc_trim is glibc's")
+def test_release_for_inference_returns_the_freed_heap():
+    """Under reuse the freed training blocks stay resident; release_for_inference gives them back (so the
+    test does not stack on the training's working set), and its log line says how much."""
 
     def probe(mode: str) -> dict:
-        out = subprocess.run([sys.executable, "-c", _MMAP_PROBE, mode], capture_output=True, text=True, check=True)
+        out = subprocess.run([sys.executable, "-c", _TRIM_PROBE, mode], capture_output=True, text=True, check=True)
         return json.loads(out.stdout.strip().splitlines()[-1])
 
-    size = 64 * 2**20 * 4
-    released, reuse = probe("release"), probe("reuse")
-    assert released["mmapped_bytes"] >= size, released
-    assert reuse["mmapped_bytes"] < size, reuse
-    assert "heap trimmed" in released["msg"]
+    freed = 3 * 64 * 2**20 * 4
+    kept, released = probe("reuse"), probe("release")
+    assert kept["after"] > kept["held"] - 0.25 * freed, kept  # reuse alone: still resident
+    assert released["after"] < released["held"] - 0.75 * freed, released  # trimmed: back to the system
+    assert "resident" in released["msg"] and " -> " in released["msg"], released
 
 
 def test_unknown_value_names_the_key():
