@@ -348,17 +348,18 @@ def allocator_test_phase() -> str:
     if not docs:
         return "(no experiments/results/runs/allocator_test_phase/*/summary.json)\n"
     order = {"trim": 0, "thresholds128k": 1, "keep": 2}
-    docs.sort(key=lambda d: (d["mode"] != "train", d["max_polar_mb"], order.get(d["variant"], 9)))
-    trim = {(d["mode"], d["max_polar_mb"]): d["test_phase_s"] for d in docs if d["variant"] == "trim"}
+    cell = lambda d: (d["mode"], d["max_polar_mb"], d.get("repeat", 1))  # noqa: E731
+    docs.sort(key=lambda d: (d["mode"] != "train", d["max_polar_mb"], d.get("repeat", 1), order.get(d["variant"], 9)))
+    trim = {cell(d): d["test_phase_s"] for d in docs if d["variant"] == "trim"}
     commits = sorted({d["commit"] for d in docs})
     lines = [f"Vanilla + `fusion=lidar`, seed 0; commit {', '.join(commits)}; one run per row, one at a time.\n",
-             "| mode | max_polar_mb | before the test | test phase s | over trim | wall s | system CPU s | peak RSS GB "
-             "| training steps s | test R@1 |", "|" + "---|" * 10]  # fmt: skip
+             "| mode | max_polar_mb | run | before the test | test phase s | over trim | wall s | system CPU s | peak RSS GB "
+             "| training steps s | test R@1 |", "|" + "---|" * 11]  # fmt: skip
     for d in docs:
-        t = trim.get((d["mode"], d["max_polar_mb"]))
+        t = trim.get(cell(d))
         over = f"{d['test_phase_s'] / t:.2f}" if t else ""
         steps = "" if d["train_steps_s"] is None else f"{d['train_steps_s']:.0f}"
-        lines.append(f"| {d['mode']} | {d['max_polar_mb']} | {d['variant']} | {d['test_phase_s']:.0f} | {over} | "
+        lines.append(f"| {d['mode']} | {d['max_polar_mb']} | {d.get('repeat', 1)} | {d['variant']} | {d['test_phase_s']:.0f} | {over} | "
                      f"{d['wall_s']:.0f} | {d['system_s']:.0f} | {d['peak_rss_gb']:.2f} | {steps} | {d['test_recall']} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 

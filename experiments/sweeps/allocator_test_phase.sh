@@ -6,9 +6,10 @@
 #             thresholds128k: the former release (glibc's 128 KiB mmap and trim thresholds for the test, then trim)
 #             keep:  nothing before the test
 #   POLAR_MB  callbacks.recall.max_polar_mb (1024 the default: the polar BEVs are not kept; 4096 keeps them)
+#   REPEAT    optional: a repeat number, archived as <...>_r<REPEAT> (another run of the same cell)
 #   MODE      train: a whole training; test: a resumed test-only run of the finished training in $CKPT_RUN
 #             (its folder is copied first), the case in which the heap once grew to 15.9 GB
-# Archive: experiments/results/runs/allocator_test_phase/<VARIANT>_<POLAR_MB>_<MODE>/ (time.txt: wall s, user s,
+# Archive: experiments/results/runs/allocator_test_phase/<VARIANT>_<POLAR_MB>_<MODE>[_r<REPEAT>]/ (time.txt: wall s, user s,
 # system s, peak RSS KB; rss.txt; train.log; summary.json with the test phase's seconds from the log). An
 # archived run is not rerun. Commits nothing.
 # Usage: VARIANT=trim POLAR_MB=1024 MODE=train experiments/sweeps/allocator_test_phase.sh   (from the repo root)
@@ -17,7 +18,8 @@ VARIANT=${VARIANT:?trim, thresholds128k or keep}
 POLAR_MB=${POLAR_MB:-1024}
 MODE=${MODE:-train}
 ROOT=$PWD
-NAME=${VARIANT}_${POLAR_MB}_${MODE}
+REPEAT=${REPEAT:-}
+NAME=${VARIANT}_${POLAR_MB}_${MODE}${REPEAT:+_r$REPEAT}
 A=$ROOT/experiments/results/runs/allocator_test_phase/$NAME
 D=$ROOT/outputs/allocator_test_phase/$NAME
 [ -f "$A/summary.json" ] && { echo "$NAME: archived, not rerun"; exit 0; }
@@ -50,12 +52,12 @@ sys.argv = ['bevpr.train', 'encoder=vanilla', 'fusion=lidar', 'seed=0', 'hydra.r
 from bevpr.train import main
 main()" > "$D/console.log" 2>&1
 kill $MON
-python - "$D" "$VARIANT" "$POLAR_MB" "$MODE" <<'EOF'
+python - "$D" "$VARIANT" "$POLAR_MB" "$MODE" "${REPEAT:-1}" <<'EOF'
 import json, re, subprocess, sys
 from datetime import datetime
 from pathlib import Path
 
-d, variant, polar, mode = Path(sys.argv[1]), *sys.argv[2:]
+d, variant, polar, mode, repeat = Path(sys.argv[1]), *sys.argv[2:]
 stamp = lambda line: datetime.strptime(line[1:24], "%Y-%m-%d %H:%M:%S,%f")
 lines = (d / "train.log").read_text().splitlines()
 start = next(stamp(x) for x in lines if "test split:" in x)
@@ -65,7 +67,7 @@ waits = [re.search(r"of ([\d.]+)s;", x) for x in lines if "data waiting" in x]  
 steps = float(waits[0].group(1)) if waits and waits[0] and mode == "train" else None
 commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
 out = {
-    "variant": variant, "max_polar_mb": int(polar), "mode": mode, "commit": commit,
+    "variant": variant, "max_polar_mb": int(polar), "mode": mode, "repeat": int(repeat), "commit": commit,
     "test_phase_s": round((end - start).total_seconds(), 1), "wall_s": wall, "user_s": user, "system_s": system,
     "peak_rss_gb": round(rss_kb / 1e6, 2), "train_steps_s": steps,
     "test_recall": next(x.split("query: ")[1] for x in lines if "test recall" in x),
