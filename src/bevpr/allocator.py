@@ -85,11 +85,11 @@ def release_for_inference() -> str:
     was done, for the log; a no-op off glibc.
 
     Why trim and keep (docs/performance.md, "The CPU allocator"): setting glibc's 128 KiB thresholds back for
-    the test, as this call did until 2026-12-22, made the test page-fault every large temporary again and cost
-    a vanilla fusion run's test 96 s against 79 s with trim only, for 0.1 GB less peak memory. The heap growth
-    it was added against (17.6 GB in a test that kept the polar BEVs) was measured while the recall callback
-    still kept them as per-batch chunks plus their concatenation; with its single buffer, the same test under
-    trim only peaked at 8.0 GB."""
+    the test, as this call did until 2026-12-22, made the test page-fault every large temporary again: two
+    vanilla fusion trainings tested in 96 and 88 s that way, against 80 and 74 s with trim only, whose runs
+    peaked 0.1 GB higher (in the training). The heap growth it was added against (17.6 GB in a test that kept
+    the polar BEVs) was measured while the recall callback still kept them as per-batch chunks plus their
+    concatenation; with its single buffer, the same test under trim only peaked at 8.0 GB."""
     libc_name, _ = platform.libc_ver()
     if libc_name != "glibc":
         return f"cpu_allocator: not glibc ({libc_name or 'unknown C library'}); nothing to release"
