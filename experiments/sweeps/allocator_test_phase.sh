@@ -1,7 +1,8 @@
 #!/bin/bash
 # What bevpr.train does to the allocator before its test, under cpu_allocator=reuse (docs/performance.md, "The CPU
 # allocator"). One run per call: the vanilla encoder with fusion=lidar, seed 0 (the slowest BEV default run),
-# timed with /usr/bin/time, its largest python process's resident memory sampled every 2 s.
+# timed with /usr/bin/time; the resident memory of the largest python process on the machine is sampled every 2 s
+# (so run nothing else beside it).
 #   VARIANT   trim:  bevpr.allocator.release_for_inference as it is (malloc_trim(0), reuse thresholds kept)
 #             thresholds128k: the former release (glibc's 128 KiB mmap and trim thresholds for the test, then trim)
 #             keep:  nothing before the test
@@ -45,13 +46,13 @@ else
 fi
 (while sleep 2; do ps -o rss= -C python | sort -n | tail -1 | awk -v t="$(date +%s)" '{print t, $1}'; done) > "$D/rss.txt" 2>/dev/null &
 MON=$!
+trap 'kill $MON 2>/dev/null' EXIT  # the sampler stops however the run ends
 /usr/bin/time -f "%e %U %S %M" -o "$D/time.txt" python -c "$PATCH
 import sys
 sys.argv = ['bevpr.train', 'encoder=vanilla', 'fusion=lidar', 'seed=0', 'hydra.run.dir=$D',
             'callbacks.recall.max_polar_mb=$POLAR_MB'$CK]
 from bevpr.train import main
 main()" > "$D/console.log" 2>&1
-kill $MON
 python - "$D" "$VARIANT" "$POLAR_MB" "$MODE" "${REPEAT:-1}" <<'EOF'
 import json, re, subprocess, sys
 from datetime import datetime
