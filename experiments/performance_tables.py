@@ -348,8 +348,11 @@ def allocator_test_phase() -> str:
     if not docs:
         return "(no experiments/results/runs/allocator_test_phase/*/summary.json)\n"
     order = {"trim": 0, "thresholds128k": 1, "keep": 2}
-    cell = lambda d: (d["mode"], d["max_polar_mb"], d.get("repeat", 1))  # noqa: E731
-    docs.sort(key=lambda d: (d["mode"] != "train", d["max_polar_mb"], d.get("repeat", 1), order.get(d["variant"], 9)))
+
+    def cell(d: dict) -> tuple:  # the runs one variant is compared with: same mode, polar budget and repeat
+        return d["mode"], d["max_polar_mb"], d.get("repeat", 1)
+
+    docs.sort(key=lambda d: (d["mode"] != "train", *cell(d)[1:], order.get(d["variant"], 9)))
     trim = {cell(d): d["test_phase_s"] for d in docs if d["variant"] == "trim"}
     commits = sorted({d["commit"] for d in docs})
     lines = [f"Vanilla + `fusion=lidar`, seed 0; commit {', '.join(commits)}; one run per row, one at a time.\n",

@@ -24,6 +24,7 @@ import ctypes.util
 import logging
 import os
 import platform
+from pathlib import Path
 
 from bevpr.errors import ConfigError
 
@@ -38,13 +39,20 @@ _M_MMAP_THRESHOLD = -3
 REUSE_BYTES = 1 << 30
 
 
+def _glibc() -> tuple[ctypes.CDLL | None, str | None]:
+    """(glibc loaded, None) on glibc; (None, the C library's name) elsewhere, where nothing is loaded."""
+    libc_name, _ = platform.libc_ver()
+    if libc_name != "glibc":
+        return None, libc_name or "unknown C library"
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6"), None
+
+
 def _set_thresholds(nbytes: int) -> tuple[str | None, bool]:
     """Set glibc's mmap and trim thresholds to ``nbytes`` -> (the C library's name if it is not glibc, else
     None; whether glibc accepted both). Nothing is called off glibc."""
-    libc_name, _ = platform.libc_ver()
-    if libc_name != "glibc":
-        return libc_name or "unknown C library", False
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    libc, other = _glibc()
+    if libc is None:
+        return other, False
     ok = libc.mallopt(_M_MMAP_THRESHOLD, nbytes) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, nbytes) == 1
     return None, ok
 
@@ -73,7 +81,7 @@ def configure_cpu_allocator(mode: str | None) -> str:
 def _resident_bytes() -> int | None:
     """This process's resident memory now (``/proc/self/statm``), or None where that file does not exist."""
     try:
-        return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+        return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
     except (OSError, ValueError, IndexError):
         return None
 
@@ -90,11 +98,11 @@ def release_for_inference() -> str:
     peaked 0.1 GB higher (in the training). The heap growth it was added against (17.6 GB in a test that kept
     the polar BEVs) was measured while the recall callback still kept them as per-batch chunks plus their
     concatenation; with its single buffer, the same test under trim only peaked at 8.0 GB."""
-    libc_name, _ = platform.libc_ver()
-    if libc_name != "glibc":
-        return f"cpu_allocator: not glibc ({libc_name or 'unknown C library'}); nothing to release"
+    libc, other = _glibc()
+    if libc is None:
+        return f"cpu_allocator: not glibc ({other}); nothing to release"
     before = _resident_bytes()
-    ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim(0)
+    libc.malloc_trim(0)
     after = _resident_bytes()
     freed = "" if before is None or after is None else f": resident {before / 2**30:.2f} -> {after / 2**30:.2f} GB"
     return f"cpu_allocator: heap trimmed for the test{freed} (reuse thresholds kept)"
