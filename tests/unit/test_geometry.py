@@ -15,7 +15,13 @@ from bevpr.geometry.camera import (
     rotate_cw_camera_transform,
     rotate_intrinsics_cw,
 )
-from bevpr.geometry.polar import cartesian_cell_centres, cartesian_to_polar, points_to_polar_cells
+from bevpr.geometry.polar import (
+    cartesian_cell_centres,
+    cartesian_to_polar,
+    points_to_polar_cells,
+    polar_resampling_matrix,
+    polar_sampling_grid,
+)
 from bevpr.geometry.transforms import (
     euler_to_matrix,
     is_orthonormal,
@@ -124,6 +130,43 @@ def test_pixels_to_grid_samples_pixel_centres():
     uv = torch.tensor([[[2.0, 1.0]]])
     val = torch.nn.functional.grid_sample(feat, pixels_to_grid(uv, (3, 4))[None], align_corners=False)
     assert val.item() == pytest.approx(6.0)
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 3e-5)])
+@pytest.mark.parametrize("shape", [(32, 32, 40, 120), (16, 24, 7, 13), (5, 5, 3, 8)])
+def test_cartesian_to_polar_matches_grid_sample_values_and_gradients(dtype, tol, shape):
+    """The CPU path applies the bilinear weights as a sparse matrix; it must be grid_sample's resampling
+    (align_corners=False, zero padding), forward and backward, on square and non-square grids. fp32 differs
+    by rounding only: grid_sample derives its weights from fp32 coordinates, the matrix from fp64 ones."""
+    H, W, R, S = shape
+    g = torch.Generator().manual_seed(3)
+    bev = torch.randn(3, 4, H, W, dtype=dtype, generator=g, requires_grad=True)
+    grid = polar_sampling_grid(R, S).to(dtype).expand(3, -1, -1, -1)
+    reference = torch.nn.functional.grid_sample(bev, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    polar = cartesian_to_polar(bev, R, S)
+    torch.testing.assert_close(polar, reference, atol=tol, rtol=0)
+    upstream = torch.randn(polar.shape, dtype=dtype, generator=g)
+    (grad_ref,) = torch.autograd.grad(reference, bev, upstream)
+    (grad,) = torch.autograd.grad(polar, bev, upstream)
+    torch.testing.assert_close(grad, grad_ref, atol=tol * 4, rtol=0)
+
+
+def test_polar_resampling_matrix_weights_sum_to_one_inside_the_lattice_and_pad_with_zeros_outside():
+    """A polar cell centre between Cartesian cell centres gets 4 bilinear weights that sum to 1 and reproduce
+    a linear ramp; one in the outer half cell of the square (the outer rings, near the axes) has taps off
+    the grid, which are dropped (grid_sample's zero padding), not clamped."""
+    R, S, H, W = 9, 30, 12, 20
+    m = polar_resampling_matrix(R, S, H, W).to_dense()
+    assert m.shape == (R * S, H * W) and (m >= 0).all()
+    assert ((m > 0).sum(1) <= 4).all()
+    x_norm, y_norm = polar_sampling_grid(R, S).double()[0].reshape(-1, 2).unbind(-1)
+    col, row = ((x_norm + 1) * W - 1) / 2, ((y_norm + 1) * H - 1) / 2
+    inner = (col >= 0) & (col <= W - 1) & (row >= 0) & (row <= H - 1)
+    assert inner.sum() > 0.9 * R * S and (~inner).any()
+    torch.testing.assert_close(m.sum(1)[inner], torch.ones(int(inner.sum()), dtype=torch.float64))
+    assert (m.sum(1)[~inner] < 1 - 1e-3).all()
+    ramp = torch.arange(W, dtype=torch.float64).repeat(H)  # value = column index j
+    torch.testing.assert_close((m @ ramp)[inner], col[inner])
 
 
 def test_cartesian_to_polar_hot_cell_and_rotation():

@@ -165,10 +165,11 @@ def test_cli_pose_group_takes_its_defaults_from_pose_config():
 def test_pose_estimation_under_inference_mode_leaves_the_training_path_usable():
     """The polar sampling grid is cached; first built under inference mode (localization), it must still
     serve a later training step's backward (one process running both, as the test suite does)."""
-    from bevpr.geometry.polar import _GRID_CACHE, cartesian_to_polar
+    from bevpr.geometry.polar import _GRID_CACHE, _MATRIX_CACHE, cartesian_to_polar
 
     R, S = 7, 13  # a grid no other test builds
     _GRID_CACHE.pop((R, S, torch.device("cpu"), torch.float32), None)
+    _MATRIX_CACHE.pop((R, S, 16, 16, torch.device("cpu"), torch.float32), None)
     with torch.inference_mode():
         estimate_relative_pose(torch.rand(2, 3, 16, 16), torch.rand(2, 3, 16, 16), 16.0, S, PoseConfig(num_rings=R))
     bev = torch.rand(1, 2, 16, 16, requires_grad=True)

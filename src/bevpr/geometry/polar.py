@@ -11,6 +11,7 @@ duplicated seam column. A rig yawed by +alpha sees the scene shifted by -alpha S
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 import torch.nn.functional as F
@@ -43,15 +44,85 @@ def polar_sampling_grid(num_rings: int, num_sectors: int) -> torch.Tensor:
     return torch.stack([py, px], dim=-1).unsqueeze(0).float()
 
 
+def polar_resampling_matrix(num_rings: int, num_sectors: int, height: int, width: int) -> torch.Tensor:
+    """The bilinear resampling of :func:`cartesian_to_polar` as a sparse matrix, (R * S, H * W) float64 COO.
+
+    Row ``r * S + s`` holds the weights with which ``grid_sample(bev, polar_sampling_grid(R, S),
+    mode="bilinear", padding_mode="zeros", align_corners=False)`` reads polar cell (r, s) from a
+    Cartesian BEV of H x W cells (column ``i * W + j`` for row i, column j). Taps outside the grid are
+    dropped, which is the zero padding. At most 4 entries a row.
+    """
+    grid = polar_sampling_grid(num_rings, num_sectors).double().reshape(-1, 2)  # (R*S, 2): (x_norm, y_norm)
+    # grid_sample's unnormalization for align_corners=False: -1 and +1 are the outer edges of the grid
+    col = ((grid[:, 0] + 1.0) * width - 1.0) / 2.0
+    row = ((grid[:, 1] + 1.0) * height - 1.0) / 2.0
+    col0, row0 = col.floor(), row.floor()
+    taps_col = torch.stack([col0, col0 + 1, col0, col0 + 1], dim=1)  # (R*S, 4)
+    taps_row = torch.stack([row0, row0, row0 + 1, row0 + 1], dim=1)
+    weights = (1.0 - (col[:, None] - taps_col).abs()) * (1.0 - (row[:, None] - taps_row).abs())
+    inside = (taps_col >= 0) & (taps_col < width) & (taps_row >= 0) & (taps_row < height) & (weights > 0)
+    out_index = torch.arange(grid.shape[0])[:, None].expand_as(taps_col)
+    in_index = (taps_row * width + taps_col).long()
+    index = torch.stack([out_index[inside], in_index[inside]])
+    size = (grid.shape[0], height * width)
+    return torch.sparse_coo_tensor(index, weights[inside], size, check_invariants=True).coalesce()
+
+
 _GRID_CACHE: dict[tuple[int, int, torch.device, torch.dtype], torch.Tensor] = {}
+_MATRIX_CACHE: dict[tuple[int, int, int, int, torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def _resampling_matrices(
+    num_rings: int, num_sectors: int, height: int, width: int, device: torch.device, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(M, M^T) in CSR, cached per grid, device and dtype: M (R*S, H*W) for the forward, M^T for the backward."""
+    key = (num_rings, num_sectors, height, width, device, dtype)
+    pair = _MATRIX_CACHE.get(key)
+    if pair is None:
+        # normal tensors even when first needed under inference mode (see cartesian_to_polar's grid cache)
+        with torch.inference_mode(False), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta state")
+            matrix = polar_resampling_matrix(num_rings, num_sectors, height, width).to(device=device, dtype=dtype)
+            pair = (matrix.to_sparse_csr(), matrix.t().coalesce().to_sparse_csr())
+        _MATRIX_CACHE[key] = pair
+    return pair
+
+
+class _SparseResample(torch.autograd.Function):
+    """(B, C, H, W) -> (B, C, R, S) through a fixed sparse matrix; the backward applies its transpose."""
+
+    @staticmethod
+    def forward(ctx, bev: torch.Tensor, matrix: torch.Tensor, transpose: torch.Tensor, rings_sectors: tuple[int, int]):
+        B, C, H, W = bev.shape
+        ctx.transpose, ctx.in_hw = transpose, (H, W)  # constants from the cache: nothing to version-check
+        out = torch.sparse.mm(matrix, bev.reshape(B * C, H * W).t())  # (R*S, B*C)
+        return out.t().reshape(B, C, *rings_sectors)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        B, C = grad.shape[:2]
+        grad_in = torch.sparse.mm(ctx.transpose, grad.reshape(B * C, -1).t())  # (H*W, B*C)
+        return grad_in.t().reshape(B, C, *ctx.in_hw), None, None, None
 
 
 def cartesian_to_polar(bev: torch.Tensor, num_rings: int, num_sectors: int) -> torch.Tensor:
     """Resample a Cartesian BEV (B, C, X, Y) into a polar BEV (B, C, R, S), bilinear.
 
-    The polar disc is the one inscribed in the square (radius = ``bev_range``). The sampling grid is
-    computed once per (R, S, device, dtype) and cached: it never changes between steps.
+    The polar disc is the one inscribed in the square (radius = ``bev_range``). Every device and dtype
+    gives ``grid_sample``'s values (align_corners=False, zero padding) on the grid of
+    :func:`polar_sampling_grid`, cached per (R, S, device, dtype).
+
+    On the CPU, in fp32 and fp64, the same weights are applied as a cached sparse matrix
+    (:func:`polar_resampling_matrix`) instead. Why: the map never changes, and ``grid_sample``'s CPU
+    backward scatters every tap again. For a 16-place batch of 128 x 32 x 32 into 40 x 120, forward +
+    backward went from 115-119 ms to 48-54 ms on a 2-core AMD EPYC (family 23), where the profile of the
+    default training step had put ``grid_sampler_2d_backward`` at 95 ms of the step's 1.9 s of CPU time
+    (docs/performance.md, "Polar resampling").
     """
+    if bev.device.type == "cpu" and bev.dtype in (torch.float32, torch.float64):
+        H, W = bev.shape[-2:]
+        matrix, transpose = _resampling_matrices(num_rings, num_sectors, H, W, bev.device, bev.dtype)
+        return _SparseResample.apply(bev, matrix, transpose, (num_rings, num_sectors))
     key = (num_rings, num_sectors, bev.device, bev.dtype)
     grid = _GRID_CACHE.get(key)
     if grid is None:
