@@ -11,7 +11,14 @@ import torch.nn.functional as F
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.models.aggregators import DFTAggregator, DFTHead, GeMAggregator, GeMHead
 from bevpr.models.layers import PolarConv2d
-from bevpr.models.yaw import YawHead, estimate_yaw, phase_correlation, phase_correlation_pairs, yaw_bins
+from bevpr.models.yaw import (
+    YawHead,
+    estimate_yaw,
+    phase_correlation,
+    phase_correlation_pairs,
+    sector_spectrum,
+    yaw_bins,
+)
 
 # (autocast context, input dtype): fp32, and bf16 inputs inside a CPU bf16 autocast
 PRECISIONS = [
@@ -92,6 +99,23 @@ def test_phase_correlation_recovers_shift_with_design_sign(k, precision):
         expected = math.pi  # (-pi, pi]
     torch.testing.assert_close(yaw, torch.full((2,), expected), atol=1e-5, rtol=0)
     assert yaw_bins(yaw, S).tolist() == [k, k]
+
+
+@pytest.mark.parametrize("num_sectors", [12, 13])
+def test_sector_spectrum_half_size_backward_equals_autograd_rfft(num_sectors):
+    """The yaw head's rfft with its own backward: the same spectrum, and the same gradient as autograd's
+    rfft for any complex upstream gradient, imaginary parts at the DC and Nyquist bins included (S even
+    and odd); gradcheck in fp64 against finite differences."""
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(2, 3, 4, num_sectors, dtype=torch.float64, generator=g, requires_grad=True)
+    spec = sector_spectrum(x)
+    ref = torch.fft.rfft(x, dim=-1)
+    torch.testing.assert_close(spec, ref)
+    upstream = torch.randn(ref.shape, dtype=torch.complex128, generator=g)
+    (grad,) = torch.autograd.grad(spec, x, upstream)
+    (grad_ref,) = torch.autograd.grad(ref, x, upstream)
+    torch.testing.assert_close(grad, grad_ref, atol=1e-12, rtol=0)
+    assert torch.autograd.gradcheck(sector_spectrum, (x[:1, :1],))
 
 
 def test_estimate_yaw_on_rotated_cartesian_bev():

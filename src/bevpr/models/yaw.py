@@ -16,6 +16,36 @@ from torch import nn
 from bevpr.models.precision import as_fp32, fp32
 
 
+class _SectorSpectrum(torch.autograd.Function):
+    """``torch.fft.rfft(x, dim=-1)`` of a real (..., S) tensor, with a half-size backward.
+
+    Autograd's rfft backward pads the gradient to the full S-point complex spectrum (a zero-filled
+    complex tensor twice the half spectrum's size) and runs a full complex inverse FFT. For real x the
+    adjoint is ``irfft(g * w, n=S)`` unnormalized, with w = 1 at the DC (and, S even, the Nyquist) bin
+    and 1/2 elsewhere: irfft doubles the bins it mirrors and ignores the imaginary part of the two
+    self-conjugate ones, which is what the real part of the full adjoint does.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        ctx.n = x.shape[-1]
+        return torch.fft.rfft(x, dim=-1)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        n = ctx.n
+        weight = torch.full((grad.shape[-1],), 0.5, dtype=grad.real.dtype, device=grad.device)
+        weight[0] = 1.0
+        if n % 2 == 0:
+            weight[-1] = 1.0
+        return torch.fft.irfft(grad * weight, n=n, dim=-1, norm="forward")
+
+
+def sector_spectrum(x: torch.Tensor) -> torch.Tensor:
+    """(..., S) real -> (..., S // 2 + 1) complex: the DFT along sectors, ``torch.fft.rfft`` unnormalized."""
+    return _SectorSpectrum.apply(x)
+
+
 def phase_correlation(query: torch.Tensor, reference: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Phase correlation of polar BEVs (B, C, R, S) -> (B, S) real scores, peak 1 for an exact shift.
 
@@ -27,8 +57,8 @@ def phase_correlation(query: torch.Tensor, reference: torch.Tensor, eps: float =
     with fp32(query.device):  # fp32 whatever the model's precision (the yaw's softmax too)
         S = query.shape[-1]
         # real input: the half spectrum (rfft) carries everything; irfft restores the S real scores
-        q = torch.fft.rfft(as_fp32(query), dim=-1)
-        r = torch.fft.rfft(as_fp32(reference), dim=-1)
+        q = sector_spectrum(as_fp32(query))
+        r = sector_spectrum(as_fp32(reference))
         cross = (torch.conj(q) * r).sum(dim=(1, 2))  # (B, S // 2 + 1)
         cross = cross / (cross.abs() + eps)
         return torch.fft.irfft(cross, n=S, dim=-1)
@@ -46,7 +76,7 @@ def phase_correlation_pairs(
     """
     with fp32(polar.device):
         S = polar.shape[-1]
-        spec = torch.fft.rfft(as_fp32(polar), dim=-1)  # (B, C, R, S // 2 + 1)
+        spec = sector_spectrum(as_fp32(polar))  # (B, C, R, S // 2 + 1)
         q = spec if torch.equal(query, torch.arange(len(polar), device=query.device)) else spec[query]
         cross = (torch.conj(q) * spec[reference]).sum(dim=(1, 2))
         cross = cross / (cross.abs() + eps)
