@@ -136,7 +136,7 @@ def test_pixels_to_grid_samples_pixel_centres():
 @pytest.mark.parametrize("shape", [(32, 32, 40, 120), (16, 24, 7, 13), (5, 5, 3, 8)])
 def test_cartesian_to_polar_matches_grid_sample_values_and_gradients(dtype, tol, shape):
     """The CPU path applies the bilinear weights as a sparse matrix; it must be grid_sample's resampling
-    (align_corners=False, zero padding), forward and backward, on square and non-square grids. fp32 differs
+    (align_corners=False, zero padding), forward and backward, on square and non-square grids, written contiguous. fp32 differs
     by rounding only: grid_sample derives its weights from fp32 coordinates, the matrix from fp64 ones."""
     H, W, R, S = shape
     g = torch.Generator().manual_seed(3)
@@ -145,6 +145,7 @@ def test_cartesian_to_polar_matches_grid_sample_values_and_gradients(dtype, tol,
     reference = torch.nn.functional.grid_sample(bev, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     polar = cartesian_to_polar(bev, R, S)
     torch.testing.assert_close(polar, reference, atol=tol, rtol=0)
+    assert polar.is_contiguous()  # the FFTs and convolutions after it read it in this layout
     upstream = torch.randn(polar.shape, dtype=dtype, generator=g)
     (grad_ref,) = torch.autograd.grad(reference, bev, upstream)
     (grad,) = torch.autograd.grad(polar, bev, upstream)

@@ -69,40 +69,23 @@ def polar_resampling_matrix(num_rings: int, num_sectors: int, height: int, width
 
 
 _GRID_CACHE: dict[tuple[int, int, torch.device, torch.dtype], torch.Tensor] = {}
-_MATRIX_CACHE: dict[tuple[int, int, int, int, torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor]] = {}
+_MATRIX_CACHE: dict[tuple[int, int, int, int, torch.device, torch.dtype], torch.Tensor] = {}
 
 
-def _resampling_matrices(
+def _resampling_matrix_t(
     num_rings: int, num_sectors: int, height: int, width: int, device: torch.device, dtype: torch.dtype
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """(M, M^T) in CSR, cached per grid, device and dtype: M (R*S, H*W) for the forward, M^T for the backward."""
+) -> torch.Tensor:
+    """M^T (H*W, R*S) of :func:`polar_resampling_matrix` in CSR, cached per grid, device and dtype."""
     key = (num_rings, num_sectors, height, width, device, dtype)
-    pair = _MATRIX_CACHE.get(key)
-    if pair is None:
-        # normal tensors even when first needed under inference mode (see cartesian_to_polar's grid cache)
+    matrix_t = _MATRIX_CACHE.get(key)
+    if matrix_t is None:
+        # a normal tensor even when first needed under inference mode (see the grid cache below)
         with torch.inference_mode(False), warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta state")
-            matrix = polar_resampling_matrix(num_rings, num_sectors, height, width).to(device=device, dtype=dtype)
-            pair = (matrix.to_sparse_csr(), matrix.t().coalesce().to_sparse_csr())
-        _MATRIX_CACHE[key] = pair
-    return pair
-
-
-class _SparseResample(torch.autograd.Function):
-    """(B, C, H, W) -> (B, C, R, S) through a fixed sparse matrix; the backward applies its transpose."""
-
-    @staticmethod
-    def forward(ctx, bev: torch.Tensor, matrix: torch.Tensor, transpose: torch.Tensor, rings_sectors: tuple[int, int]):
-        B, C, H, W = bev.shape
-        ctx.transpose, ctx.in_hw = transpose, (H, W)  # constants from the cache: nothing to version-check
-        out = torch.sparse.mm(matrix, bev.reshape(B * C, H * W).t())  # (R*S, B*C)
-        return out.t().reshape(B, C, *rings_sectors)
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor):
-        B, C = grad.shape[:2]
-        grad_in = torch.sparse.mm(ctx.transpose, grad.reshape(B * C, -1).t())  # (H*W, B*C)
-        return grad_in.t().reshape(B, C, *ctx.in_hw), None, None, None
+            matrix = polar_resampling_matrix(num_rings, num_sectors, height, width)
+            matrix_t = matrix.t().coalesce().to(device=device, dtype=dtype).to_sparse_csr()
+        _MATRIX_CACHE[key] = matrix_t
+    return matrix_t
 
 
 def cartesian_to_polar(bev: torch.Tensor, num_rings: int, num_sectors: int) -> torch.Tensor:
@@ -120,9 +103,11 @@ def cartesian_to_polar(bev: torch.Tensor, num_rings: int, num_sectors: int) -> t
     (docs/performance.md, "Polar resampling").
     """
     if bev.device.type == "cpu" and bev.dtype in (torch.float32, torch.float64):
-        H, W = bev.shape[-2:]
-        matrix, transpose = _resampling_matrices(num_rings, num_sectors, H, W, bev.device, bev.dtype)
-        return _SparseResample.apply(bev, matrix, transpose, (num_rings, num_sectors))
+        B, C, H, W = bev.shape
+        matrix_t = _resampling_matrix_t(num_rings, num_sectors, H, W, bev.device, bev.dtype)
+        # (B*C, H*W) @ (H*W, R*S): dense @ CSR writes the polar BEV contiguous, and autograd's backward
+        # is grad @ M, another dense @ sparse product
+        return (bev.reshape(B * C, H * W) @ matrix_t).reshape(B, C, num_rings, num_sectors)
     key = (num_rings, num_sectors, bev.device, bev.dtype)
     grid = _GRID_CACHE.get(key)
     if grid is None:
