@@ -8,7 +8,8 @@ Each table sits between ``<!-- perf: NAME -->`` and ``<!-- /perf -->``; NAME is 
 cpu_allocator_train.json), ``train_step_round3`` (train_step_round3_{before,after}.json), ``bench_bev_round3``
 (bench_bev_round3_{before,after}.json), ``make_train_ab`` (make_train_ab.json and make_train_ab_seed*.json),
 ``speed_probe`` (speed_probe_*.json), ``precision_ab`` (precision_ab_quality.json and the runs archived under
-runs/precision_ab), ``allocator_test_phase`` (runs/allocator_test_phase/*/summary.json). A missing results file
+runs/precision_ab), ``allocator_test_phase`` (runs/allocator_test_phase/*/summary.json), ``train_step_round4``
+(runs/train_step_round4/<run>_<variant>.json), ``bench_polar_yaw`` (bench_polar_yaw.json). A missing results file
 renders as a line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
@@ -367,12 +368,67 @@ def allocator_test_phase() -> str:
     return "\n".join(lines) + "\n"
 
 
+ROUND4_DIR = RES / "runs" / "train_step_round4"
+ROUND4_STAGES = ("polar", "yaw", "backward", "step")
+
+
+def train_step_round4() -> str:
+    """Interleaved child processes of bench_train_step.py (files ``<run>_<variant>.json``, runs in the order
+    A B C C B A A B C): per model, the median over a variant's runs of each stage's CPU ms and of the step's
+    wall ms, then each variant's ratio to the baseline of its own triple (runs 1-3, 4-6, 7-9)."""
+    runs = sorted(ROUND4_DIR.glob("*_*.json"), key=lambda f: int(f.name.split("_", 1)[0]))
+    if not runs:
+        return f"(no {ROUND4_DIR.relative_to(ROOT)}/*.json)\n"
+    docs = [(int(f.name.split("_", 1)[0]), f.stem.split("_", 1)[1], json.loads(f.read_text())) for f in runs]
+    variants = list(dict.fromkeys(v for _, v, _ in docs))
+    base = variants[0]
+    first = docs[0][2]
+    m = first["machine"]
+    lines = [f"{len(docs)} processes, one at a time, in the order {' '.join(v for _, v, _ in docs)}; commits "
+             + ", ".join(sorted({f"{v} = {d['commit']}" for _, v, d in docs})) + f"; {m['cpu_model']}, "
+             f"{m['threads']} threads; GEMM probe {min(d['machine']['speed_probe']['start']['fp32_gflops'] for _, _, d in docs):.0f}-"
+             f"{max(d['machine']['speed_probe']['start']['fp32_gflops'] for _, _, d in docs):.0f} GFLOP/s fp32 at the "
+             "starts. Medians over each variant's runs; CPU ms per stage, wall ms of the step:\n",
+             "| model | variant | " + " | ".join(f"{s} CPU" for s in ROUND4_STAGES) + " | step wall | step wall / "
+             f"{base}, per triple |", "|---" * (len(ROUND4_STAGES) + 4) + "|"]  # fmt: skip
+    for model in first["results"]:
+        for v in variants:
+            mine = [(i, d["results"][model]) for i, vv, d in docs if vv == v]
+            cells = [_ms(statistics.median(r["cpu_s"][st] for _, r in mine)) for st in ROUND4_STAGES]
+            wall = statistics.median(r["wall_s"]["step"] for _, r in mine)
+            ratios = []
+            for i, r in mine:  # the baseline run of the same triple
+                b = [d["results"][model] for j, vv, d in docs if vv == base and (j - 1) // 3 == (i - 1) // 3]
+                if b and v != base:
+                    ratios.append(r["wall_s"]["step"] / b[0]["wall_s"]["step"])
+            rcell = ", ".join(f"{x:.2f}" for x in ratios) if ratios else "-"
+            lines.append(f"| {model} | {v} | " + " | ".join(cells) + f" | {_ms(wall)} | {rcell} |")
+    return "\n".join(lines) + "\n"
+
+
+def bench_polar_yaw() -> str:
+    doc = _load("bench_polar_yaw.json")
+    if doc is None:
+        return "(no experiments/results/bench_polar_yaw.json)\n"
+    m, sh = doc["machine"], doc["shapes"]
+    probe = m["speed_probe"]
+    lines = [f"`{doc['command'].strip()}` at {doc['commit']}; {m['cpu_model']}, {m['threads']} threads; GEMM probe "
+             f"{probe['start']['fp32_gflops']:.0f} -> {probe['end']['fp32_gflops']:.0f} GFLOP/s fp32. {sh['places']} places, "
+             f"{sh['cartesian']} x {sh['cartesian']} Cartesian cells into {sh['rings']} x {sh['sectors']} polar cells; "
+             "forward + backward, old and new alternating in every repeat, medians:\n",
+             "| case / channels | old ms | new ms | new / old |", "|---|---|---|---|"]  # fmt: skip
+    for key, r in doc["results"].items():
+        lines.append(f"| {key} | {r['old_ms']:.1f} | {r['new_ms']:.1f} | {r['new_over_old']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": backbone_budget,
           "precision_agreement": precision_agreement, "cpu_allocator": cpu_allocator,
           "train_step_round3": lambda: train_step(("round3_before", "round3_after")),
           "bench_bev_round3": lambda: bench_bev("bench_bev_round3_before.json") + "\n" + bench_bev("bench_bev_round3_after.json"),
           "make_train_ab": make_train_ab, "speed_probe": speed_probe,
-          "precision_ab": precision_ab, "allocator_test_phase": allocator_test_phase}  # fmt: skip
+          "precision_ab": precision_ab, "allocator_test_phase": allocator_test_phase,
+          "train_step_round4": train_step_round4, "bench_polar_yaw": bench_polar_yaw}  # fmt: skip
 
 
 def main(argv=None) -> int:

@@ -36,6 +36,16 @@ def test_auto_on_cpu_follows_the_native_bf16_flags(monkeypatch, flags, expected)
     assert ("AMX-BF16" in why or "AVX512-BF16" in why) if expected == "bf16-mixed" else ("bf16" in why)
 
 
+def test_cpu_model_reads_whole_keys_and_names_family_and_model():
+    """``model`` must not be read off the ``model name`` line (nor the reverse), whatever their order, and two
+    EPYCs of different families must be told apart in the results files."""
+    info = "processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC\ncpu family\t: 23\nmodel\t\t: 1\nflags\t\t: fpu avx2\n"
+    assert prec.cpu_model(info) == "AMD EPYC (family 23, model 1)"
+    assert prec._cpuinfo("model", info) == "1" and prec._cpuinfo("flags", info) == "fpu avx2"
+    assert prec.cpu_model("model name\t: Some CPU\n") == "Some CPU"  # no family/model lines (e.g. aarch64)
+    assert prec.cpu_model("") == "unknown"
+
+
 def test_auto_without_onednn_is_fp32(monkeypatch):
     monkeypatch.setattr(prec, "_cpu_flags", lambda: {"amx_bf16"})
     monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: False)

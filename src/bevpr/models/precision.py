@@ -30,15 +30,18 @@ PRECISIONS = ("32-true", "bf16-mixed", "16-mixed")
 _AUTOCAST_DTYPE = {"bf16-mixed": torch.bfloat16, "16-mixed": torch.float16}
 
 
-def _cpuinfo(field: str) -> str | None:
-    """The value of ``field`` for the first CPU in /proc/cpuinfo (None where there is no such file or field)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return None
+def _cpuinfo(field: str, text: str | None = None) -> str | None:
+    """The value of ``field`` (the whole key: ``model`` is not ``model name``) for the first CPU in
+    /proc/cpuinfo, or in ``text`` where given; None where there is no such file or field."""
+    if text is None:
+        try:
+            text = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return None
     for line in text.splitlines():
-        if line.startswith(field):
-            return line.split(":", 1)[1].strip()
+        key, sep, value = line.partition(":")
+        if sep and key.strip() == field:
+            return value.strip()
     return None
 
 
@@ -47,10 +50,14 @@ def _cpu_flags() -> set[str]:
     return set((_cpuinfo("flags") or "").split())
 
 
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo (``unknown`` where there is none): benchmarks record it, as
-    the same 2 cores may be an AMX machine one day and an AVX512-BF16-only one the next."""
-    return _cpuinfo("model name") or "unknown"
+def cpu_model(cpuinfo: str | None = None) -> str:
+    """The CPU's model name from /proc/cpuinfo (or the text ``cpuinfo``), with its family and model numbers
+    where given (``AMD EPYC (family 23, model 1)``), else ``unknown``. Benchmarks record it: the same 2 cores
+    may be an AMX machine one day and an AVX512-BF16-only one the next, and two AMD EPYCs of different
+    families share one model name."""
+    name = _cpuinfo("model name", cpuinfo) or "unknown"
+    family, model = _cpuinfo("cpu family", cpuinfo), _cpuinfo("model", cpuinfo)
+    return f"{name} (family {family}, model {model})" if family and model else name
 
 
 def cpu_bf16_path() -> tuple[bool, str]:
