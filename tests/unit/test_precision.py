@@ -4,19 +4,15 @@ config and checkpoint record, the fp32 islands inside a bf16-mixed model, and bf
 from __future__ import annotations
 
 import copy
-import math
 
 import pytest
 import torch
 
 from bevpr.models import precision as prec
-from bevpr.models.aggregators import DFTHead
-from bevpr.models.backbones import ImageBackbone
 from bevpr.models.encoders.common import project_to_views
 from bevpr.models.encoders.deformable_bev import DeformableBEVEncoder
-from bevpr.models.encoders.vanilla_bev import VanillaBEVEncoder
 from bevpr.models.place_model import PlaceModel
-from bevpr.models.yaw import YawHead
+from tests.fixtures.rig_models import distinct_places, place_model, rig_batch
 
 
 def _no_cuda(monkeypatch):
@@ -124,27 +120,8 @@ def test_checkpoint_config_records_the_resolved_precision(monkeypatch, tmp_path)
     assert PlaceRecognitionModule(_small_cfg()).model.precision == "32-true"
 
 
-def _rig_batch(B: int, V: int = 4, H: int = 48, W: int = 96, seed: int = 0) -> dict:
-    """V pinhole cameras evenly spaced in yaw at 1.6 m, looking outward; smooth random images."""
-    g = torch.Generator().manual_seed(seed)
-    f = (W / 2) / math.tan(math.radians(100.0) / 2)
-    K = torch.tensor([[f, 0.0, (W - 1) / 2], [0.0, f, (H - 1) / 2], [0.0, 0.0, 1.0]])
-    r_front = torch.tensor([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-    T = torch.zeros(B, V, 4, 4)
-    for v in range(V):
-        a = 2 * math.pi * v / V
-        rz = torch.tensor([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
-        T[:, v, :3, :3] = rz @ r_front
-        T[:, v, :3, 3] = torch.tensor([0.0, 0.0, 1.6])
-        T[:, v, 3, 3] = 1.0
-    coarse = torch.randn(B, V, 3, H // 8, W // 8, generator=g)
-    images = torch.nn.functional.interpolate(coarse.flatten(0, 1), size=(H, W), mode="bilinear").unflatten(0, (B, V))
-    return {"images": images, "intrinsics": K.expand(B, V, 3, 3).clone(), "T_body_cam": T,
-            "image_valid": torch.ones(B, V, dtype=torch.bool)}  # fmt: skip
-
-
 def test_geometry_stays_fp32_inside_bf16_autocast():
-    batch = _rig_batch(2)
+    batch = rig_batch(2)
     enc = DeformableBEVEncoder(8, 8, bev_range=32.0, z_range=[0.0, 8.0], grid_size=8, num_anchors=2)
     pts = enc.anchors.view(-1, 3)
     uv32, valid32 = project_to_views(pts, batch, (48, 96), torch.float32)
@@ -165,39 +142,6 @@ def test_geometry_stays_fp32_inside_bf16_autocast():
     assert bev.shape == (2, 8, 8, 8) and torch.isfinite(bev).all()
 
 
-def _place_model(kind: str) -> PlaceModel:
-    torch.manual_seed(0)
-    C = 16
-    if kind == "vanilla":
-        enc = VanillaBEVEncoder(C, C, bev_range=32.0, z_range=[0.0, 8.0], grid_size=16, num_heights=4)
-    else:
-        enc = DeformableBEVEncoder(C, C, bev_range=32.0, z_range=[0.0, 8.0], grid_size=16, num_anchors=4)
-    model = PlaceModel(
-        ImageBackbone("tiny", out_channels=C), enc, DFTHead(C), yaw_head=YawHead(), num_rings=40, num_sectors=120
-    )
-    model = model.eval()
-    with torch.no_grad():  # non-trivial offsets and attention (the init has zero weights there)
-        for p in enc.parameters():
-            p.add_(0.05 * torch.randn_like(p))
-    return model
-
-
-def _places(B: int, seed: int) -> dict:
-    """A rig batch whose places differ strongly: per view a random 2D sinusoid plus an offset."""
-    batch = _rig_batch(B, seed=seed)
-    g = torch.Generator().manual_seed(seed)
-    H, W = batch["images"].shape[-2:]
-    y, x = torch.arange(H).view(H, 1).float(), torch.arange(W).view(1, W).float()
-    f = 0.05 + 0.4 * torch.rand(B, 4, 1, 2, generator=g)
-    ph = 6.28 * torch.rand(B, 4, 3, 2, generator=g)
-    off = 4 * torch.rand(B, 4, 1, 1, 1, generator=g) - 2
-    waves = torch.sin(f[..., 0, None, None] * x + ph[..., 0, None, None]) * torch.cos(
-        f[..., 1, None, None] * y + ph[..., 1, None, None]
-    )
-    batch["images"] = 2 * waves + off
-    return batch
-
-
 @pytest.mark.parametrize("kind,tol", [("vanilla", 0.0125), ("deformable", 0.0025)])
 def test_bf16_and_fp32_descriptors_agree_and_retrieve_alike(kind, tol):
     """Same weights, same batch: bf16-mixed descriptors lie within ``tol`` (L2 between unit descriptors;
@@ -206,10 +150,10 @@ def test_bf16_and_fp32_descriptors_agree_and_retrieve_alike(kind, tol):
     exceeds 4 x tol (a distance moves by at most 2 tol). Random-init models separate places by only
     ~4x the bf16 error, so the issue's 10x-margin rule is checked on a trained checkpoint by
     ``experiments/precision_agreement.py``."""
-    fp32_model = _place_model(kind)
+    fp32_model = place_model(kind)
     bf16_model = copy.deepcopy(fp32_model)
     bf16_model.precision = "bf16-mixed"
-    db = _places(10, seed=1)
+    db = distinct_places(10, seed=1)
     with torch.no_grad():
         d32 = fp32_model(db)["descriptor"]
         d16 = bf16_model(db)["descriptor"]
