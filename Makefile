@@ -29,10 +29,11 @@ test-all: $(STAMP)
 train: $(STAMP)
 	$(BIN)/python -m bevpr.train $(ARGS)
 
-bench: $(STAMP)   # per-stage fp32 vs bf16 (synthetic, NCLT), map-building places/s, training step per encoder
+bench: $(STAMP)   # per-stage fp32 vs bf16 (synthetic, NCLT), map-building places/s, training step per encoder, polar + yaw vs the former code
 	$(BIN)/python experiments/bench_bev.py --out experiments/results/bench_bev_precision.json $(ARGS)
 	$(BIN)/python experiments/bench_train_step.py --models deformable vanilla deformable+lidar vanilla+lidar \
 		--out experiments/results/train_step.json $(STEP_ARGS)
+	$(BIN)/python experiments/bench_polar_yaw.py --out experiments/results/bench_polar_yaw.json
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests experiments
