@@ -97,10 +97,10 @@ def cartesian_to_polar(bev: torch.Tensor, num_rings: int, num_sectors: int) -> t
 
     On the CPU, in fp32 and fp64, the same weights are applied as a cached sparse matrix
     (:func:`polar_resampling_matrix`) instead. Why: the map never changes, and ``grid_sample``'s CPU
-    backward scatters every tap again. For a 16-place batch of 128 x 32 x 32 into 40 x 120, forward +
-    backward went from 115-119 ms to 48-54 ms on a 2-core AMD EPYC (family 23), where the profile of the
-    default training step had put ``grid_sampler_2d_backward`` at 95 ms of the step's 1.9 s of CPU time
-    (docs/performance.md, "Polar resampling").
+    backward scatters every tap again. The profile of the default training step had put
+    ``grid_sampler_2d_backward`` at 95 ms of the step's 1.9 s of CPU time; for a 16-place batch of 128 x 32
+    x 32 into 40 x 120, forward + backward went from 120 to 61 ms on a 2-core AMD EPYC of family 23
+    (``experiments/bench_polar_yaw.py``; docs/performance.md, "Fourth round").
     """
     if bev.device.type == "cpu" and bev.dtype in (torch.float32, torch.float64):
         B, C, H, W = bev.shape
