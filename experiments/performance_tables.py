@@ -9,7 +9,8 @@ cpu_allocator_train.json), ``train_step_round3`` (train_step_round3_{before,afte
 (bench_bev_round3_{before,after}.json), ``make_train_ab`` (make_train_ab.json and make_train_ab_seed*.json),
 ``speed_probe`` (speed_probe_*.json), ``precision_ab`` (precision_ab_quality.json and the runs archived under
 runs/precision_ab), ``allocator_test_phase`` (runs/allocator_test_phase/*/summary.json), ``train_step_round4``
-(runs/train_step_round4/<run>_<variant>.json), ``bench_polar_yaw`` (bench_polar_yaw.json). A missing results file
+(runs/train_step_round4/<run>_<variant>.json), ``bench_polar_yaw`` (bench_polar_yaw.json), ``make_train_round4``
+(make_train_ab_round4.json). A missing results file
 renders as a line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
@@ -256,6 +257,18 @@ def make_train_ab() -> str:
     return "\n".join(out) + "\n"
 
 
+def make_train_round4() -> str:
+    """make_train_ab_round4.json alone (its own baseline, another CPU than make_train_ab's files)."""
+    doc = _load("make_train_ab_round4.json")
+    if doc is None:
+        return "(no experiments/results/make_train_ab_round4.json)\n"
+    out = _make_train_file(doc)
+    side = {r["side"]: r["wall_s"] for r in doc["children"]}
+    if len(side) == 2:
+        out.append(f"\nthis / baseline wall: {side['this'] / side['baseline']:.2f} (one pair).")
+    return "\n".join(out) + "\n"
+
+
 def speed_probe() -> str:
     """speed_probe_*.json (``python -m bevpr.speed_probe --out ...``): per file the probes and their medians."""
     out, ratio_by_cpu = [], {}
@@ -428,7 +441,8 @@ RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": b
           "bench_bev_round3": lambda: bench_bev("bench_bev_round3_before.json") + "\n" + bench_bev("bench_bev_round3_after.json"),
           "make_train_ab": make_train_ab, "speed_probe": speed_probe,
           "precision_ab": precision_ab, "allocator_test_phase": allocator_test_phase,
-          "train_step_round4": train_step_round4, "bench_polar_yaw": bench_polar_yaw}  # fmt: skip
+          "train_step_round4": train_step_round4, "bench_polar_yaw": bench_polar_yaw,
+          "make_train_round4": make_train_round4}  # fmt: skip
 
 
 def main(argv=None) -> int:
