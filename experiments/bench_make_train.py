@@ -114,6 +114,13 @@ def main(argv=None) -> int:
         doc = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "commits": commits,
                "machine": {"cpu": cpu_model(), "platform": platform.platform(), "cores": os.cpu_count(),
                            "load_average_start": list(os.getloadavg())}, "children": []}  # fmt: skip
+    else:
+        # A ratio means something only within one CPU and one pair of trees: never resume across either.
+        if doc["machine"].get("cpu") != cpu_model():
+            p.error(f"--resume: {args.out} was measured on {doc['machine'].get('cpu')!r}, this machine is "
+                    f"{cpu_model()!r}; write to another --out")  # fmt: skip
+        if doc.get("commits") != commits:
+            p.error(f"--resume: {args.out} compares {doc.get('commits')}, this run {commits}; write to another --out")
     done = {(c["pair"], c["side"]) for c in doc["children"]}
     for k in range(args.pairs):
         for side in ("baseline", "this") if k % 2 == 0 else ("this", "baseline"):
