@@ -10,7 +10,9 @@ cpu_allocator_train.json), ``train_step_round3`` (train_step_round3_{before,afte
 ``speed_probe`` (speed_probe_*.json), ``precision_ab`` (precision_ab_quality.json and the runs archived under
 runs/precision_ab), ``allocator_test_phase`` (runs/allocator_test_phase/*/summary.json), ``train_step_round4``
 (runs/train_step_round4/<run>_<variant>.json), ``bench_polar_yaw`` (bench_polar_yaw.json), ``make_train_round4``
-(make_train_ab_round4.json). A missing results file
+(make_train_ab_round4.json), ``make_train_round4_family23`` and ``make_train_round4_vanilla_fusion``
+(make_train_ab_round4_<that>.json), ``bench_polar_yaw_family25`` (bench_polar_yaw_family25.json). A missing
+results file
 renders as a line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
@@ -257,15 +259,23 @@ def make_train_ab() -> str:
     return "\n".join(out) + "\n"
 
 
-def make_train_round4() -> str:
-    """make_train_ab_round4.json alone (its own baseline, another CPU than make_train_ab's files)."""
-    doc = _load("make_train_ab_round4.json")
+def make_train_round4(name: str = "make_train_ab_round4.json") -> str:
+    """One make-train A/B file of the fourth round alone (its own baseline and CPU): its children, then every
+    complete pair's this / baseline wall."""
+    doc = _load(name)
     if doc is None:
-        return "(no experiments/results/make_train_ab_round4.json)\n"
+        return f"(no experiments/results/{name})\n"
     out = _make_train_file(doc)
-    side = {r["side"]: r["wall_s"] for r in doc["children"]}
-    if len(side) == 2:
-        out.append(f"\nthis / baseline wall: {side['this'] / side['baseline']:.2f} (one pair).")
+    ratios = []
+    for k in sorted({r["pair"] for r in doc["children"]}):
+        side = {r["side"]: r["wall_s"] for r in doc["children"] if r["pair"] == k}
+        if len(side) == 2:
+            ratios.append(side["this"] / side["baseline"])
+    if ratios:
+        out.append(f"\nthis / baseline wall per pair: {', '.join(f'{r:.2f}' for r in ratios)}"
+                   + (f" (median {statistics.median(ratios):.2f})." if len(ratios) > 1 else "."))  # fmt: skip
+    else:
+        out.append("\nNo complete pair.")
     return "\n".join(out) + "\n"
 
 
@@ -419,10 +429,10 @@ def train_step_round4() -> str:
     return "\n".join(lines) + "\n"
 
 
-def bench_polar_yaw() -> str:
-    doc = _load("bench_polar_yaw.json")
+def bench_polar_yaw(name: str = "bench_polar_yaw.json") -> str:
+    doc = _load(name)
     if doc is None:
-        return "(no experiments/results/bench_polar_yaw.json)\n"
+        return f"(no experiments/results/{name})\n"
     m, sh = doc["machine"], doc["shapes"]
     probe = m["speed_probe"]
     lines = [f"`{doc['command'].strip()}` at {doc['commit']}; {m['cpu_model']}, {m['threads']} threads; GEMM probe "
@@ -442,7 +452,10 @@ RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": b
           "make_train_ab": make_train_ab, "speed_probe": speed_probe,
           "precision_ab": precision_ab, "allocator_test_phase": allocator_test_phase,
           "train_step_round4": train_step_round4, "bench_polar_yaw": bench_polar_yaw,
-          "make_train_round4": make_train_round4}  # fmt: skip
+          "make_train_round4": make_train_round4,
+          "make_train_round4_family23": lambda: make_train_round4("make_train_ab_round4_family23.json"),
+          "make_train_round4_vanilla_fusion": lambda: make_train_round4("make_train_ab_round4_vanilla_fusion.json"),
+          "bench_polar_yaw_family25": lambda: bench_polar_yaw("bench_polar_yaw_family25.json")}  # fmt: skip
 
 
 def main(argv=None) -> int:

@@ -239,6 +239,21 @@ def test_deformable_output_shape_gradients_and_batch_independence():
     torch.testing.assert_close(out[1:].detach(), second, atol=1e-5, rtol=1e-5)
 
 
+def test_deformable_inference_path_equals_the_training_path():
+    """Without autograd the layers sample one shared value table and the projected maps are dropped after it is
+    built (only their shape is kept): the BEV must equal the one the autograd path (matmul sampling) computes."""
+    enc = randomize(deformable(C=8, num_layers=2))
+    batch = make_rig([0.0, 90.0, 180.0, 270.0], B=2)
+    batch["T_body_cam"][1] = make_rig([0.0, 90.0, 180.0, 270.0], yaw_offset_deg=35.0)["T_body_cam"][0]
+    feats = random_features(2, 4, 8, seed=3)
+    trained = enc(feats.clone().requires_grad_(True), batch)
+    with torch.inference_mode():
+        inferred = enc(feats, batch)
+    assert trained.requires_grad and not inferred.requires_grad
+    torch.testing.assert_close(inferred, trained.detach(), atol=1e-5, rtol=1e-5)
+    assert trained.detach().abs().max() > 0.1  # a BEV with content, not two zero maps
+
+
 def test_rebatching_equals_all_queries_through_all_views():
     enc = randomize(deformable(C=8))
     batch = make_rig([0.0, 90.0, 180.0, 270.0], B=2)

@@ -334,6 +334,11 @@ class DeformableBEVEncoder(nn.Module):
         value = self._value(features)
         if not torch.is_grad_enabled():  # inference: every layer samples the same value maps
             views.table = value_table(value, [views.feat_hw])
+            # From here the padded table holds the values; the layers need the projected maps only for their
+            # shape (checked against the table). A zero-stride stand-in of that shape frees them, so they are
+            # not live beside their padded copy at the encoder's memory peak (the sampling's index and weight
+            # tensors): 0.58 of 4.5 MB at the synthetic setting (docs/performance.md, "Fourth round").
+            value = value.new_zeros(()).expand(value.shape)
         query, pos = self.query_tables()
         query, pos = query.unsqueeze(0).expand(B, -1, -1), pos.unsqueeze(0)
         for layer in self.layers:
