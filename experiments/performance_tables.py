@@ -11,7 +11,8 @@ cpu_allocator_train.json), ``train_step_round3`` (train_step_round3_{before,afte
 runs/precision_ab), ``allocator_test_phase`` (runs/allocator_test_phase/*/summary.json), ``train_step_round4``
 (runs/train_step_round4/<run>_<variant>.json), ``bench_polar_yaw`` (bench_polar_yaw.json), ``make_train_round4``
 (make_train_ab_round4.json), ``make_train_round4_family23`` and ``make_train_round4_vanilla_fusion``
-(make_train_ab_round4_<that>.json), ``bench_polar_yaw_family25`` (bench_polar_yaw_family25.json). A missing
+(make_train_ab_round4_<that>.json), ``bench_polar_yaw_family25`` (bench_polar_yaw_family25.json), ``bench_bev_round4``
+(bench_bev_round4_{before,after}.json). A missing
 results file
 renders as a line saying so.
 
@@ -121,7 +122,7 @@ def bench_bev(name: str = "bench_bev_precision.json") -> str:
     for name, s in doc["settings"].items():
         rr = s["results"].get("ratios", {})
         if rr:
-            out.append(f"- {name}: " + ", ".join(f"{k} = {v:.2f}" for k, v in rr.items()))
+            out.append(f"- {name}: " + ", ".join(f"{k} = {v:.3f}" for k, v in rr.items()))
     for name, t in doc.get("targets", {}).items():
         out.append(f"- {name} targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in t.items()))
     return "\n".join(out) + "\n"
@@ -455,7 +456,8 @@ RENDER = {"train_step": train_step, "bench_bev": bench_bev, "backbone_budget": b
           "make_train_round4": make_train_round4,
           "make_train_round4_family23": lambda: make_train_round4("make_train_ab_round4_family23.json"),
           "make_train_round4_vanilla_fusion": lambda: make_train_round4("make_train_ab_round4_vanilla_fusion.json"),
-          "bench_polar_yaw_family25": lambda: bench_polar_yaw("bench_polar_yaw_family25.json")}  # fmt: skip
+          "bench_polar_yaw_family25": lambda: bench_polar_yaw("bench_polar_yaw_family25.json"),
+          "bench_bev_round4": lambda: bench_bev("bench_bev_round4_before.json") + "\n" + bench_bev("bench_bev_round4_after.json")}  # fmt: skip
 
 
 def main(argv=None) -> int:

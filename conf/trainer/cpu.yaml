@@ -2,7 +2,7 @@
 _target_: lightning.pytorch.Trainer
 accelerator: cpu
 devices: 1
-max_epochs: 3                    # the default synthetic run (tiny backbone, deformable + DFT): ~9 min on 2 cores
+max_epochs: 3                    # the default synthetic run (tiny backbone, deformable + DFT): 4-6 min on 2 cores (docs/performance.md)
 max_time: null                   # DD:HH:MM:SS cap on training (then the best checkpoint is tested); a cap makes the
                                  # result depend on machine speed, so the default trains a fixed number of epochs
 precision: ${oc.select:precision,32-true}   # = the top-level `precision` (conf/train.yaml), resolved before the trainer is built; the model autocasts itself too

@@ -337,7 +337,7 @@ class DeformableBEVEncoder(nn.Module):
             # From here the padded table holds the values; the layers need the projected maps only for their
             # shape (checked against the table). A zero-stride stand-in of that shape frees them, so they are
             # not live beside their padded copy at the encoder's memory peak (the sampling's index and weight
-            # tensors): 0.58 of 4.5 MB at the synthetic setting (docs/performance.md, "Fourth round").
+            # tensors): 0.56 of 4.3 MiB at the synthetic setting (docs/performance.md, "Fourth round").
             value = value.new_zeros(()).expand(value.shape)
         query, pos = self.query_tables()
         query, pos = query.unsqueeze(0).expand(B, -1, -1), pos.unsqueeze(0)
