@@ -107,7 +107,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     base = worktree(args.baseline, args.worktree.resolve())
     commits = {"baseline": _git("rev-parse", "--short", "HEAD", cwd=base), "this": _git("rev-parse", "--short", "HEAD")}
-    if _git("status", "--porcelain", "--untracked-files=no"):
+    code_only = ("--", ":(top)", ":(top,exclude)experiments/results")  # results files are not code
+    if _git("status", "--porcelain", "--untracked-files=no", *code_only):
         commits["this"] += "+dirty"
     doc = json.loads(args.out.read_text()) if args.resume and args.out.is_file() else None
     if doc is None:

@@ -24,7 +24,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -40,7 +39,6 @@ from bevpr.models.precision import cpu_model
 from bevpr.models.yaw import YawHead, yaw_bins
 from bevpr.speed_probe import speed_probe
 
-ROOT = Path(__file__).resolve().parents[1]
 PLACES, CELLS, RINGS, SECTORS = 16, 32, 40, 120
 
 
@@ -106,11 +104,9 @@ def cases(channels: int) -> dict[str, tuple[Callable, Callable]]:
 
 
 def _commit() -> str:
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True, text=True)
-        return out.stdout.strip() or "unknown"
-    except OSError:
-        return "unknown"
+    from bench_train_step import git_commit  # the scripts' one definition ("+dirty": code, not results files)
+
+    return git_commit()
 
 
 def main(argv: list[str] | None = None) -> int:

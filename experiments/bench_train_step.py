@@ -241,13 +241,17 @@ def load_average() -> list[float]:
 
 def git_commit() -> str:
     """Commit of the bevpr package this process imported (``PYTHONPATH=<other tree>/src`` benchmarks another
-    tree's code with this script), "+dirty" when its tracked files differ from it."""
+    tree's code with this script), "+dirty" when its tracked files differ from it. Results files
+    (experiments/results/) do not count: a bench rewriting its own committed output measures the same code."""
     import bevpr
 
     where = Path(bevpr.__file__).resolve().parent
     try:
         commit = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], cwd=where, text=True).strip()
-        dirty = subprocess.check_output(["git", "status", "--porcelain", "--untracked-files=no"], cwd=where, text=True)
+        dirty = subprocess.check_output(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)", ":(top,exclude)experiments/results"],
+            cwd=where, text=True,
+        )  # fmt: skip
         return commit + ("+dirty" if dirty.strip() else "")
     except Exception:  # pragma: no cover
         return "unknown"
