@@ -19,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from bevpr.data import keys
 from bevpr.geometry.transforms import wrap_angle
 from bevpr.models.precision import as_fp32, fp32, resolve_config_precision
+from bevpr.models.yaw import yaw_bins
 from bevpr.training.losses import triplet_margin_loss, yaw_cross_entropy
 from bevpr.training.mining import batch_hard, pair_masks
 
@@ -112,8 +113,6 @@ class PlaceRecognitionModule(L.LightningModule):
                 p = mined.positive[a]
                 rel = wrap_angle(batch[keys.YAW][a] - batch[keys.YAW][p])  # query (anchor) vs reference
                 logits = head.pair_logits(out["polar_bev"], a, p)  # = head(polar[a], polar[p]), one FFT per BEV
-                from bevpr.models.yaw import yaw_bins
-
                 yaw_loss = yaw_cross_entropy(logits, yaw_bins(rel, logits.shape[-1]))
         res["yaw_loss"] = yaw_loss
         res["loss"] = trip + self.yaw_weight * yaw_loss
