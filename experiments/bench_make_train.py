@@ -28,6 +28,7 @@ from pathlib import Path
 
 from bevpr.data.files import atomic_write_text
 from bevpr.models.precision import cpu_model
+from bevpr.reporting.results import git_commit
 from bevpr.speed_probe import speed_probe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -106,10 +107,7 @@ def main(argv=None) -> int:
     p.add_argument("extra", nargs="*", help="train overrides for both sides")
     args = p.parse_args(argv)
     base = worktree(args.baseline, args.worktree.resolve())
-    commits = {"baseline": _git("rev-parse", "--short", "HEAD", cwd=base), "this": _git("rev-parse", "--short", "HEAD")}
-    code_only = ("--", ":(top)", ":(top,exclude)experiments/results")  # results files are not code
-    if _git("status", "--porcelain", "--untracked-files=no", *code_only):
-        commits["this"] += "+dirty"
+    commits = {"baseline": _git("rev-parse", "--short", "HEAD", cwd=base), "this": git_commit(ROOT)}
     doc = json.loads(args.out.read_text()) if args.resume and args.out.is_file() else None
     if doc is None:
         doc = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "commits": commits,

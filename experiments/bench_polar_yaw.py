@@ -37,6 +37,7 @@ from bevpr.data.files import atomic_write_text
 from bevpr.geometry.polar import cartesian_to_polar, polar_sampling_grid
 from bevpr.models.precision import cpu_model
 from bevpr.models.yaw import YawHead, yaw_bins
+from bevpr.reporting.results import git_commit
 from bevpr.speed_probe import speed_probe
 
 PLACES, CELLS, RINGS, SECTORS = 16, 32, 40, 120
@@ -103,12 +104,6 @@ def cases(channels: int) -> dict[str, tuple[Callable, Callable]]:
     }
 
 
-def _commit() -> str:
-    from bench_train_step import git_commit  # the scripts' one definition ("+dirty": code, not results files)
-
-    return git_commit()
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=15)
@@ -137,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{key:<16} old {1e3 * med['old']:7.1f} ms   new {1e3 * med['new']:7.1f} ms   "
                   f"new/old {med['new'] / med['old']:.2f}", flush=True)  # fmt: skip
     doc = {
-        "commit": _commit(),
+        "commit": git_commit(),
         "command": "python experiments/bench_polar_yaw.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "machine": {
             "cpu_model": cpu_model(),

@@ -38,7 +38,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -241,20 +240,11 @@ def load_average() -> list[float]:
 
 def git_commit() -> str:
     """Commit of the bevpr package this process imported (``PYTHONPATH=<other tree>/src`` benchmarks another
-    tree's code with this script), "+dirty" when its tracked files differ from it. Results files
-    (experiments/results/) do not count: a bench rewriting its own committed output measures the same code."""
+    tree's code with this script); ``+dirty`` as :func:`bevpr.reporting.results.git_commit` says."""
     import bevpr
+    from bevpr.reporting.results import git_commit as tree_commit
 
-    where = Path(bevpr.__file__).resolve().parent
-    try:
-        commit = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], cwd=where, text=True).strip()
-        dirty = subprocess.check_output(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)", ":(top,exclude)experiments/results"],
-            cwd=where, text=True,
-        )  # fmt: skip
-        return commit + ("+dirty" if dirty.strip() else "")
-    except Exception:  # pragma: no cover
-        return "unknown"
+    return tree_commit(Path(bevpr.__file__).resolve().parent)
 
 
 def main(argv=None) -> int:

@@ -1,6 +1,7 @@
 """Run folders -> compare (refusals, McNemar per seed), seed aggregation, results tables, README regeneration."""
 
 import json
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ import yaml
 from bevpr.evaluation.retrieval import SessionEval, evaluate_retrieval
 from bevpr.reporting import readme
 from bevpr.reporting.compare import compare_runs
-from bevpr.reporting.results import markdown_table, read_results, results_doc, write_results
+from bevpr.reporting.results import git_commit, markdown_table, read_results, results_doc, write_results
 from bevpr.reporting.run_files import write_stage_files
 from bevpr.reporting.runs import QuerySetMismatch, find_runs, group_key
 from bevpr.reporting.table import aggregate
@@ -214,3 +215,26 @@ def test_runs_before_and_after_the_deformable_knobs_group_together(tmp_path):
     runs = {r.path.name: r for r in find_runs(tmp_path)}
     keys = {n: group_key(r) for n, r in runs.items()}
     assert keys["old"] == keys["new"] and len({keys["old"], keys["radius"], keys["centred"]}) == 3
+
+
+def test_git_commit_is_dirty_for_code_changes_not_for_results_files(tmp_path):
+    """A benchmark rewriting its committed results file measures the commit's code: no ``+dirty``; a changed
+    source file is dirty, also when asked from a subfolder (the scripts ask from the imported package's folder)."""
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)  # fmt: skip
+
+    (tmp_path / "src" / "pkg").mkdir(parents=True)
+    (tmp_path / "experiments" / "results").mkdir(parents=True)
+    (tmp_path / "src" / "pkg" / "code.py").write_text("x = 1\n")
+    (tmp_path / "experiments" / "results" / "bench.json").write_text("{}\n")
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "init")
+    clean = git_commit(tmp_path)
+    assert clean != "unknown" and not clean.endswith("+dirty")
+    (tmp_path / "experiments" / "results" / "bench.json").write_text('{"wall_s": 1.0}\n')
+    assert git_commit(tmp_path / "src" / "pkg") == clean
+    (tmp_path / "src" / "pkg" / "code.py").write_text("x = 2\n")
+    assert git_commit(tmp_path / "src" / "pkg") == clean + "+dirty"

@@ -37,11 +37,19 @@ class ResultsFileError(ValueError):
     """A results file that is missing or not in the bevpr results schema."""
 
 
+# what "+dirty" looks at: the whole tree but the committed results files, which a benchmark or study rewrites
+# as it runs (its code is still the commit's)
+_CODE_PATHSPEC = ("--", ":(top)", ":(top,exclude)experiments/results")
+
+
 def git_commit(cwd: Path | None = None) -> str:
-    """Short commit of the working tree (``+dirty`` when it has uncommitted changes), or ``unknown``."""
+    """Short commit of the working tree at ``cwd``, ``+dirty`` when tracked files other than those under
+    experiments/results/ have uncommitted changes; ``unknown`` outside a git checkout."""
     try:
         c = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=cwd, check=True)
-        d = subprocess.run(["git", "status", "--porcelain", "-uno"], capture_output=True, text=True, cwd=cwd)
+        d = subprocess.run(
+            ["git", "status", "--porcelain", "-uno", *_CODE_PATHSPEC], capture_output=True, text=True, cwd=cwd
+        )
         return c.stdout.strip() + ("+dirty" if d.stdout.strip() else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
