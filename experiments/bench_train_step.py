@@ -45,6 +45,7 @@ from pathlib import Path
 
 import torch
 from hydra import compose, initialize_config_dir
+from lightning.fabric.utilities.apply_func import move_data_to_device
 from omegaconf import OmegaConf
 
 from bevpr.allocator import apply_from_config
@@ -102,17 +103,6 @@ def sync() -> None:
     """Wait for the GPU's queued work, so that a wall-clock reading includes it (no-op on the CPU)."""
     if DEVICE.type == "cuda":
         torch.cuda.synchronize(DEVICE)
-
-
-def to_device(obj, device: torch.device):
-    """A batch (dicts, lists and tuples of tensors and other values) with every tensor on ``device``."""
-    if isinstance(obj, torch.Tensor):
-        return obj.to(device, non_blocking=True)
-    if isinstance(obj, dict):
-        return {k: to_device(v, device) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(to_device(v, device) for v in obj)
-    return obj
 
 
 class StageClock:
@@ -271,7 +261,7 @@ def main(argv=None) -> int:
     for c in cases:  # the same batch for both precisions of a model
         if c.name not in batches:
             batch, wall, cpu = load_batch(c.cfg, c.model)
-            batches[c.name] = (to_device(batch, DEVICE), wall, cpu)
+            batches[c.name] = (move_data_to_device(batch, DEVICE), wall, cpu)
         c.batch = batches[c.name][0]
     for _ in range(args.warmup):
         for c in cases:
