@@ -12,6 +12,7 @@ import copy
 
 import pytest
 import torch
+from lightning.fabric.utilities.apply_func import move_data_to_device
 
 from bevpr.geometry.polar import cartesian_to_polar
 from bevpr.models.precision import resolve_precision
@@ -20,10 +21,6 @@ from tests.fixtures.rig_models import distinct_places, place_model
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 CUDA = torch.device("cuda")
-
-
-def _to(batch: dict, device: torch.device) -> dict:
-    return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
 
 
 def test_polar_resampling_on_cuda_equals_the_cpu_sparse_path():
@@ -65,11 +62,11 @@ def test_place_model_descriptors_on_cuda_match_the_cpu_in_fp32_and_bf16(kind):
         tf32 = torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32
         torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = False
         try:
-            d_gpu = gpu_model(_to(batch, CUDA))["descriptor"].cpu()
+            d_gpu = gpu_model(move_data_to_device(batch, CUDA))["descriptor"].cpu()
         finally:
             torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = tf32
         gpu_model.precision = "bf16-mixed"
-        d_bf16 = gpu_model(_to(batch, CUDA))["descriptor"].cpu()
+        d_bf16 = gpu_model(move_data_to_device(batch, CUDA))["descriptor"].cpu()
     assert (d_gpu - d_cpu).norm(dim=1).max() < 1e-4
     err = (d_bf16 - d_cpu).norm(dim=1)
     assert d_bf16.dtype == torch.float32 and 0 < err.max() <= tol, f"bf16 on CUDA: max difference {err.max():.4f}"
