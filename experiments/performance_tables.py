@@ -12,9 +12,7 @@ runs/precision_ab), ``allocator_test_phase`` (runs/allocator_test_phase/*/summar
 (runs/train_step_round4/<run>_<variant>.json), ``bench_polar_yaw`` (bench_polar_yaw.json), ``make_train_round4``
 (make_train_ab_round4.json), ``make_train_round4_family23`` and ``make_train_round4_vanilla_fusion``
 (make_train_ab_round4_<that>.json), ``bench_polar_yaw_family25`` (bench_polar_yaw_family25.json), ``bench_bev_round4``
-(bench_bev_round4_{before,after}.json). A missing
-results file
-renders as a line saying so.
+(bench_bev_round4_{before,after}.json). A missing results file renders as a line saying so.
 
     python experiments/performance_tables.py [docs/performance.md] [--check]
 """
@@ -237,6 +235,16 @@ def _make_train_file(doc: dict) -> list[str]:
     return out
 
 
+def _complete_pairs(doc: dict) -> list[dict[str, float]]:
+    """Per pair of a make-train A/B file that has both children, in pair order: {side: wall seconds}."""
+    pairs = []
+    for k in sorted({r["pair"] for r in doc["children"]}):
+        side = {r["side"]: r["wall_s"] for r in doc["children"] if r["pair"] == k}
+        if len(side) == 2:
+            pairs.append(side)
+    return pairs
+
+
 def make_train_ab() -> str:
     """make_train_ab.json (seed 0) and make_train_ab_seed*.json: per file its children, then every pair's ratio."""
     names = ["make_train_ab.json"] + sorted(p.name for p in RES.glob("make_train_ab_seed*.json"))
@@ -246,12 +254,10 @@ def make_train_ab() -> str:
     out, ratios, walls = [], [], {"baseline": [], "this": []}
     for name, doc in docs:
         out += [f"`{name}`:", "", *_make_train_file(doc), ""]
-        for k in sorted({r["pair"] for r in doc["children"]}):
-            side = {r["side"]: r["wall_s"] for r in doc["children"] if r["pair"] == k}
-            if len(side) == 2:
-                ratios.append(side["this"] / side["baseline"])
-                for sd in walls:
-                    walls[sd].append(side[sd])
+        for side in _complete_pairs(doc):
+            ratios.append(side["this"] / side["baseline"])
+            for sd in walls:
+                walls[sd].append(side[sd])
     if ratios:
         out.append(f"Over all {len(ratios)} pairs: this / baseline wall per pair "
                    + ", ".join(f"{r:.2f}" for r in ratios) + f" (median {statistics.median(ratios):.2f}); median wall "
@@ -267,11 +273,7 @@ def make_train_round4(name: str = "make_train_ab_round4.json") -> str:
     if doc is None:
         return f"(no experiments/results/{name})\n"
     out = _make_train_file(doc)
-    ratios = []
-    for k in sorted({r["pair"] for r in doc["children"]}):
-        side = {r["side"]: r["wall_s"] for r in doc["children"] if r["pair"] == k}
-        if len(side) == 2:
-            ratios.append(side["this"] / side["baseline"])
+    ratios = [side["this"] / side["baseline"] for side in _complete_pairs(doc)]
     if ratios:
         out.append(f"\nthis / baseline wall per pair: {', '.join(f'{r:.2f}' for r in ratios)}"
                    + (f" (median {statistics.median(ratios):.2f})." if len(ratios) > 1 else "."))  # fmt: skip
